@@ -1,0 +1,172 @@
+"""Harmonic-drive compliance (MODEL.md section 2, paper eqs. (8)-(13)).
+
+The link-side torsion produced by a transmitted torque ``tau``::
+
+    phi(tau)   = phi_f(tau) + phi_w(tau / gamma) / gamma
+    phi_f(tau) = atan(c_f tau) / (c_f k_f0)                                  |tau| <= tau_L
+               = sgn(tau) [atan(3) / (c_f k_f0) + (|tau| - tau_L) / (10 k_f0)]   beyond
+    phi_w(tw)  = sgn(tw) (1 - exp(-c_w |tw|)) / (c_w k_w0),        tau_L = 3 / c_f
+
+``phi`` is odd, strictly increasing, C1 and onto, so ``phi_inv`` is defined on the whole line.
+The scalar kernels are compiled with numba (they run inside the plant's right-hand side); the
+``*_np`` wrappers take arrays.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from mrm_cosim.plant._jit import FAST
+
+_ATAN3 = math.atan(3.0)
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def phi_f(tau: float, k_f0: float, c_f: float) -> float:
+    """Flexspline torsion (link side) for a flexspline torque, MODEL.md section 2."""
+    a = abs(tau)
+    tau_l = 3.0 / c_f
+    if a <= tau_l:
+        return math.atan(c_f * tau) / (c_f * k_f0)
+    v = _ATAN3 / (c_f * k_f0) + (a - tau_l) / (10.0 * k_f0)
+    return v if tau > 0 else -v
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def dphi_f(tau: float, k_f0: float, c_f: float) -> float:
+    a = abs(tau)
+    if a <= 3.0 / c_f:
+        return 1.0 / (k_f0 * (1.0 + (c_f * tau) ** 2))
+    return 1.0 / (10.0 * k_f0)
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def phi_w(tw: float, k_w0: float, c_w: float) -> float:
+    """Wave-generator torsion (motor side) for a wave-generator torque, MODEL.md section 2."""
+    v = -math.expm1(-c_w * abs(tw)) / (c_w * k_w0)
+    return v if tw >= 0 else -v
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def phi(tau: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float) -> float:
+    """Total link-side torsion ``phi_f(tau) + phi_w(tau/gamma)/gamma``."""
+    return phi_f(tau, k_f0, c_f) + phi_w(tau / gamma, k_w0, c_w) / gamma
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def dphi(tau: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float) -> float:
+    """Compliance ``d phi / d tau`` (rad/Nm, link side)."""
+    return dphi_f(tau, k_f0, c_f) + math.exp(-c_w * abs(tau / gamma)) / (k_w0 * gamma * gamma)
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def phi_eff(tau: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float,
+            scale: float, c3: float) -> float:
+    """``phi`` with the ``stiffness`` effect: ``phi(tau) / scale + c3 tau^3``."""
+    return phi(tau, gamma, k_f0, c_f, k_w0, c_w) / scale + c3 * tau * tau * tau
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def dphi_eff(tau: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float,
+             scale: float, c3: float) -> float:
+    return dphi(tau, gamma, k_f0, c_f, k_w0, c_w) / scale + 3.0 * c3 * tau * tau
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def _phi_f_inv(y: float, k_f0: float, c_f: float) -> float:
+    """Exact inverse of :func:`phi_f` for ``y >= 0``."""
+    a = _ATAN3 / (c_f * k_f0)
+    if y <= a:
+        return math.tan(c_f * k_f0 * y) / c_f
+    return 3.0 / c_f + 10.0 * k_f0 * (y - a)
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def phi_inv(dtheta: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float,
+            scale: float = 1.0, c3: float = 0.0, guess: float = 0.0) -> float:
+    """Transmitted torque for a link-side torsion: solve ``phi_eff(tau) = dtheta``.
+
+    Safeguarded Newton on ``|dtheta|`` (``phi`` is odd) inside a bracket that always holds the
+    root (``phi_eff(tau) >= (tau - tau_L) / (10 k_f0 scale)`` gives its upper end); a step that
+    leaves the bracket is replaced by bisection. The start is one fixed-point pass through the
+    exact flexspline inverse, which leaves 1-3 Newton steps, unless ``guess`` (a nearby
+    solution, same sign as ``dtheta``; 0 for none) is given: the plant passes the torque of its
+    previous evaluation, which leaves one or two steps (rhs 1.0 -> 0.6 us measured). Newton converges quadratically, so
+    a step below 1e-7 relative leaves an error near 1e-14 relative: it is the last one
+    (MODEL.md asks 1e-12; ``tests/test_compliance.py`` checks the round trip).
+    """
+    y = abs(dtheta)
+    if y == 0.0:
+        return 0.0
+    lo = 0.0
+    hi = 3.0 / c_f + 10.0 * k_f0 * scale * y
+    ys = y * scale
+    if guess * dtheta > 0.0:
+        x = abs(guess)
+    else:
+        x = _phi_f_inv(ys, k_f0, c_f)
+        x = _phi_f_inv(max(ys - phi_w(x / gamma, k_w0, c_w) / gamma, 0.0), k_f0, c_f)
+    if x > hi:
+        x = hi
+    for _ in range(200):
+        r = phi_eff(x, gamma, k_f0, c_f, k_w0, c_w, scale, c3) - y
+        if r == 0.0:
+            break
+        if r > 0.0:
+            hi = x
+        else:
+            lo = x
+        xn = x - r / dphi_eff(x, gamma, k_f0, c_f, k_w0, c_w, scale, c3)
+        if abs(xn - x) <= 1e-7 * abs(x) and lo <= xn <= hi:
+            x = xn
+            break
+        if not (lo < xn < hi):
+            xn = 0.5 * (lo + hi)
+        x = xn
+    return x if dtheta > 0 else -x
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def spring_energy(tau: float, gamma: float, k_f0: float, c_f: float, k_w0: float,
+                  c_w: float) -> float:
+    """Elastic energy ``U = int_0^dtheta phi^-1 = tau phi(tau) - int_0^tau phi`` (closed form).
+
+    Used to check energy conservation (MODEL.md section 4); reference compliance only.
+    """
+    a = abs(tau)
+    tau_l = 3.0 / c_f
+    ck = c_f * k_f0
+    if a <= tau_l:
+        int_f = (a * math.atan(c_f * a) - math.log1p((c_f * a) ** 2) / (2.0 * c_f)) / ck
+    else:
+        int_f = (tau_l * _ATAN3 - math.log1p(9.0) / (2.0 * c_f)) / ck
+        int_f += _ATAN3 / ck * (a - tau_l) + (a - tau_l) ** 2 / (20.0 * k_f0)
+    u = a / gamma
+    int_w = (u + math.expm1(-c_w * u) / c_w) / (c_w * k_w0)
+    return a * phi(a, gamma, k_f0, c_f, k_w0, c_w) - int_f - int_w
+
+
+def phi_np(tau: np.ndarray | float, gamma: float, k_f0: float, c_f: float, k_w0: float,
+           c_w: float) -> np.ndarray:
+    """Vectorized :func:`phi`."""
+    t = np.atleast_1d(np.asarray(tau, dtype=float))
+    return np.array([phi(v, gamma, k_f0, c_f, k_w0, c_w) for v in t.ravel()]).reshape(t.shape)
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def _phi_inv_arr(d: np.ndarray, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float,
+                 scale: float, c3: float) -> np.ndarray:
+    out = np.empty_like(d)
+    for i in range(d.size):
+        out[i] = phi_inv(d[i], gamma, k_f0, c_f, k_w0, c_w, scale, c3)
+    return out
+
+
+def phi_inv_np(dtheta: np.ndarray | float, gamma: float, k_f0: float, c_f: float, k_w0: float,
+               c_w: float, scale: float = 1.0, c3: float = 0.0) -> np.ndarray:
+    """Vectorized :func:`phi_inv`."""
+    d = np.atleast_1d(np.asarray(dtheta, dtype=float))
+    return _phi_inv_arr(d.ravel().copy(), gamma, k_f0, c_f, k_w0, c_w, scale, c3).reshape(d.shape)

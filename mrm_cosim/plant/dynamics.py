@@ -1,0 +1,217 @@
+"""Equations of motion of the 2-DOF arm (MODEL.md section 4) and their integration.
+
+State ``x`` (10 floats): ``q1, q2, theta1, theta2, q1_dot, q2_dot, theta1_dot, theta2_dot,
+z1, z2`` (``z_i``: the Dahl state of the ``hysteresis`` effect, 0 when it is off).
+``p`` is the packed parameter vector of :func:`mrm_cosim.params.pack`.
+
+The system ``A(q) x_ddot = F`` of MODEL.md is solved in closed form: the motor-1 row gives
+``theta1_ddot = F3 / I_m1``; subtracting the rotor-2 row from the first link row leaves the link
+block ``M(q) q_ddot = (F1 - F4, F2)``; then ``theta2_ddot = F4 / I_m2 - q1_ddot``.
+
+Integration: classical RK4 with the motor torque held over the sample period ``h_s`` and
+``n_sub`` equal sub-steps inside it (default :data:`N_SUB`, chosen by the convergence study in
+``benchmarks/convergence.py``; see README "Integrator").
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from mrm_cosim.plant import _index as K
+from mrm_cosim.plant._jit import FAST
+from mrm_cosim.plant.compliance import phi_inv
+from mrm_cosim.plant.effects import dahl_rate, dead_zone, friction_total
+
+N_STATE = 10
+#: RK4 sub-steps per sample period (0.1 ms at h_s = 1 ms), from the convergence study.
+N_SUB = 10
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def kinematic_error(theta: float, p: np.ndarray, j: int) -> tuple[float, float]:
+    """Transmission error ``e_ke(theta)`` (rad, link side) and ``d e_ke / d theta``.
+
+    MODEL.md section 2: ``A_ke sin(2 theta + phi_ke)``, plus the ``kinematic_error`` effect.
+    """
+    a = p[K.P_A_ke]
+    arg = 2.0 * theta + p[K.P_phi_ke]
+    e = a * math.sin(arg)
+    de = 2.0 * a * math.cos(arg)
+    a2 = p[K.P_ke_A_1 + j]
+    if a2 != 0.0:
+        n = p[K.P_ke_n_1 + j]
+        arg2 = n * theta + p[K.P_ke_phi_1 + j]
+        e += a2 * math.sin(arg2)
+        de += a2 * n * math.cos(arg2)
+    return e, de
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def transmission(x: np.ndarray, p: np.ndarray, j: int, guess: float = 0.0
+                 ) -> tuple[float, float, float, float]:
+    """Flexspline torque ``tau_f,j`` (Nm), torsion ``dtheta_j``, ``e_ke'(theta_j)`` and the
+    elastic torque (the warm start for the next call, see :func:`phi_inv`).
+
+    ``dtheta = theta / gamma + e_ke(theta) - q`` (MODEL.md section 2) and
+    ``tau_f = phi^-1(dtheta)`` with the backlash, stiffness and hysteresis effects.
+    """
+    gamma = p[K.P_gamma]
+    th = x[2 + j]
+    e, de = kinematic_error(th, p, j)
+    d = th / gamma + e - x[j]
+    dz, slope = dead_zone(d, p[K.P_backlash_1 + j], p[K.P_backlash_eps_1 + j])
+    tau = phi_inv(dz, gamma, p[K.P_k_f0], p[K.P_c_f], p[K.P_k_w0], p[K.P_c_w],
+                  p[K.P_stiff_scale_1 + j], p[K.P_stiff_c3_1 + j], guess)
+    return tau * slope + x[8 + j], d, de, tau
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def link_terms(q2: float, qd1: float, qd2: float, q1: float, p: np.ndarray):
+    """``M11, M12, M22, c1, c2, g1, g2`` of MODEL.md section 4."""
+    m1, l1, lc1 = p[K.P_m1], p[K.P_l1], p[K.P_lc1]
+    m2, l2, lc2 = p[K.P_m2], p[K.P_l2], p[K.P_lc2]
+    i1 = p[K.P_I1] * p[K.P_link_inertia_scale_1]
+    i2 = p[K.P_I2] * p[K.P_link_inertia_scale_2]
+    ma2, mp, g = p[K.P_m_a2], p[K.P_m_p], p[K.P_g]
+    s2 = m2 * lc2 + mp * l2
+    j2 = i2 + m2 * lc2 * lc2 + mp * l2 * l2
+    mu1 = m1 * lc1 + (ma2 + m2 + mp) * l1
+    c = math.cos(q2)
+    s = math.sin(q2)
+    m11 = i1 + m1 * lc1 * lc1 + (ma2 + m2 + mp) * l1 * l1 + j2 + 2.0 * l1 * s2 * c
+    m12 = j2 + l1 * s2 * c
+    m22 = j2
+    c1 = -l1 * s2 * s * (2.0 * qd1 * qd2 + qd2 * qd2)
+    c2 = l1 * s2 * s * qd1 * qd1
+    s12 = math.sin(q1 + q2)
+    g1 = g * (mu1 * math.sin(q1) + s2 * s12)
+    g2 = g * s2 * s12
+    return m11, m12, m22, c1, c2, g1, g2
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def rhs(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, dx: np.ndarray,
+        hint: np.ndarray) -> None:
+    """Write ``dx/dt`` into ``dx`` for the motor torques ``tau_m`` (Nm, motor shaft, after
+    saturation and torque-constant scaling). MODEL.md section 4.
+
+    ``hint`` (2 floats) carries the elastic torques of the previous call as the start of the
+    compliance inversion; it is updated in place and only changes the result at 1e-14.
+    """
+    gamma = p[K.P_gamma]
+    tf1 = tf2 = fm1 = fm2 = 0.0
+    for j in range(2):
+        tau_f, _, de, tau_el = transmission(x, p, j, hint[j])
+        hint[j] = tau_el
+        thd = x[6 + j]
+        w = thd / gamma
+        fr = friction_total(w, x[j], t, p[K.P_f_c], p[K.P_f_s], p[K.P_f_tau], p[K.P_b],
+                            p[K.P_eps_w], p[K.P_strib_f_1 + j], p[K.P_strib_v_1 + j],
+                            p[K.P_fc_delta_1 + j], p[K.P_b_delta_1 + j], p[K.P_pf_A_1 + j],
+                            p[K.P_pf_k_1 + j], p[K.P_pf_phi_1 + j], p[K.P_drift_a_1 + j],
+                            p[K.P_drift_tau_1 + j])
+        cog = 0.0
+        ca = p[K.P_cog_A_1 + j]
+        if ca != 0.0:
+            cog = ca * math.sin(p[K.P_cog_n_1 + j] * x[2 + j] + p[K.P_cog_phi_1 + j])
+        fm = tau_m[j] + cog - fr - tau_f * (1.0 / gamma + de)
+        if j == 0:
+            tf1, fm1 = tau_f, fm
+        else:
+            tf2, fm2 = tau_f, fm
+        # hysteresis state: driven by the torsion rate v = theta_dot (1/gamma + e') - q_dot
+        v = thd * (1.0 / gamma + de) - x[4 + j]
+        dx[8 + j] = dahl_rate(x[8 + j], v, p[K.P_hyst_tau_1 + j], p[K.P_hyst_k_1 + j])
+    m11, m12, m22, c1, c2, g1, g2 = link_terms(x[1], x[4], x[5], x[0], p)
+    im1 = p[K.P_I_m] * p[K.P_motor_inertia_scale_1]
+    im2 = p[K.P_I_m] * p[K.P_motor_inertia_scale_2]
+    b1 = tf1 - c1 - g1 - fm2
+    b2 = tf2 - c2 - g2
+    det = m11 * m22 - m12 * m12
+    q1dd = (m22 * b1 - m12 * b2) / det
+    q2dd = (m11 * b2 - m12 * b1) / det
+    dx[0] = x[4]
+    dx[1] = x[5]
+    dx[2] = x[6]
+    dx[3] = x[7]
+    dx[4] = q1dd
+    dx[5] = q2dd
+    dx[6] = fm1 / im1
+    dx[7] = fm2 / im2 - q1dd
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def rk4_step(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
+             n_sub: int, hint: np.ndarray) -> None:
+    """Advance ``x`` in place by ``h`` with ``n_sub`` RK4 sub-steps, ``tau_m`` held."""
+    dt = h / n_sub
+    k1 = np.empty(N_STATE)
+    k2 = np.empty(N_STATE)
+    k3 = np.empty(N_STATE)
+    k4 = np.empty(N_STATE)
+    xt = np.empty(N_STATE)
+    for s in range(n_sub):
+        ts = t + s * dt
+        rhs(ts, x, tau_m, p, k1, hint)
+        for i in range(N_STATE):
+            xt[i] = x[i] + 0.5 * dt * k1[i]
+        rhs(ts + 0.5 * dt, xt, tau_m, p, k2, hint)
+        for i in range(N_STATE):
+            xt[i] = x[i] + 0.5 * dt * k2[i]
+        rhs(ts + 0.5 * dt, xt, tau_m, p, k3, hint)
+        for i in range(N_STATE):
+            xt[i] = x[i] + dt * k3[i]
+        rhs(ts + dt, xt, tau_m, p, k4, hint)
+        for i in range(N_STATE):
+            x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def motor_torque(tau_cmd: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """``tau_m = kt_scale * clip(tau_cmd, -tau_max, tau_max)`` (MODEL.md section 5)."""
+    tmax = p[K.P_tau_max]
+    out = np.empty(2)
+    for j in range(2):
+        c = min(max(tau_cmd[j], -tmax), tmax)
+        out[j] = c * p[K.P_kt_scale_1 + j]
+    return out
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def is_sane(x: np.ndarray) -> bool:
+    """False when the state is not finite or has run away (a diverged step)."""
+    for i in range(N_STATE):
+        if not math.isfinite(x[i]) or abs(x[i]) > 1e8:
+            return False
+    return True
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def simulate(x0: np.ndarray, t0: float, tau_cmd: np.ndarray, p: np.ndarray,
+             n_sub: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Open-loop run: row k of ``tau_cmd`` (N x 2) held over sample k.
+
+    Returns ``states`` (N+1 x 10, row k at ``t0 + k h_s``), ``tau_f`` (N+1 x 2) and the number of
+    completed samples (``N`` unless the state ran away).
+    """
+    n = tau_cmd.shape[0]
+    h = p[K.P_h_s]
+    xs = np.empty((n + 1, N_STATE))
+    tf = np.empty((n + 1, 2))
+    x = x0.copy()
+    hint = np.zeros(2)
+    xs[0] = x
+    for j in range(2):
+        tf[0, j] = transmission(x, p, j)[0]
+    for k in range(n):
+        tm = motor_torque(tau_cmd[k], p)
+        rk4_step(t0 + k * h, x, tm, p, h, n_sub, hint)
+        if not is_sane(x):
+            return xs, tf, k
+        xs[k + 1] = x
+        for j in range(2):
+            tf[k + 1, j] = transmission(x, p, j)[0]
+    return xs, tf, n
