@@ -35,7 +35,9 @@ def _check(name: str, value: float, lo: float, hi: float, lo_open: bool, hi_open
     if not ok:
         lb = "(" if lo_open else "["
         rb = ")" if hi_open else "]"
-        raise ParameterError(f"parameter {name} = {value!r} is outside its allowed range {lb}{lo:g}, {hi:g}{rb}")
+        raise ParameterError(
+            f"parameter {name} = {value!r} is outside its allowed range {lb}{lo:g}, {hi:g}{rb}"
+        )
 
 
 def _validate_fields(obj: Any) -> None:
@@ -271,7 +273,7 @@ _TOML_MAP = {
 
 
 def load_reference(path: str | Path | None = None) -> ArmParams:
-    """Read a parameter file in the layout of ``reference_mrm2.toml`` (default: the shipped copy)."""
+    """Read a parameter file laid out as ``reference_mrm2.toml`` (default: the shipped copy)."""
     if path is None:
         text = resources.files("mrm_cosim").joinpath("data/reference_mrm2.toml").read_text()
     else:

@@ -94,9 +94,9 @@ def phi_inv(dtheta: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c
     leaves the bracket is replaced by bisection. The start is one fixed-point pass through the
     exact flexspline inverse, which leaves 1-3 Newton steps, unless ``guess`` (a nearby
     solution, same sign as ``dtheta``; 0 for none) is given: the plant passes the torque of its
-    previous evaluation, which leaves one or two steps (rhs 1.0 -> 0.6 us measured). Newton converges quadratically, so
-    a step below 1e-7 relative leaves an error near 1e-14 relative: it is the last one
-    (MODEL.md asks 1e-12; ``tests/test_compliance.py`` checks the round trip).
+    previous evaluation, which leaves one or two steps (rhs 1.0 -> 0.6 us measured). Newton
+    converges quadratically, so a step below 1e-7 relative leaves an error near 1e-14 relative:
+    it is the last one (MODEL.md asks 1e-12; ``tests/test_compliance.py`` checks the round trip).
     """
     y = abs(dtheta)
     if y == 0.0:

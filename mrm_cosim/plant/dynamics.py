@@ -215,3 +215,25 @@ def simulate(x0: np.ndarray, t0: float, tau_cmd: np.ndarray, p: np.ndarray,
         for j in range(2):
             tf[k + 1, j] = transmission(x, p, j)[0]
     return xs, tf, n
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def advance(t: float, x: np.ndarray, tau_cmd1: float, tau_cmd2: float, p: np.ndarray,
+            n_samples: int, n_sub: int, hint: np.ndarray, tau_f: np.ndarray) -> bool:
+    """Advance ``x`` in place by ``n_samples`` sample periods with the command held; write the
+    final flexspline torques into ``tau_f``. One compiled call per communication step (the FMU's
+    hot path). Returns False, leaving ``x`` at the last sane sample, if the state runs away."""
+    h = p[K.P_h_s]
+    cmd = np.empty(2)
+    cmd[0] = tau_cmd1
+    cmd[1] = tau_cmd2
+    tm = motor_torque(cmd, p)
+    xt = x.copy()
+    for k in range(n_samples):
+        rk4_step(t + k * h, xt, tm, p, h, n_sub, hint)
+        if not is_sane(xt):
+            return False
+        x[:] = xt
+    for j in range(2):
+        tau_f[j] = transmission(x, p, j, hint[j])[0]
+    return True

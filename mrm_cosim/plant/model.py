@@ -134,7 +134,8 @@ def simulate_open_loop(tau_cmd: np.ndarray, arm: ArmParams | None = None,
     xs, tf, done = simulate(x0, t0, tau_cmd, p, int(n_sub))
     n = tau_cmd.shape[0]
     if done < n:
-        raise DivergenceError(f"plant state diverged at sample {done} (t = {t0 + done * arm.h_s:.6g} s)")
+        t = t0 + done * arm.h_s
+        raise DivergenceError(f"plant state diverged at sample {done} (t = {t:.6g} s)")
     xs, tf = xs[:n], tf[:n]
     sens = Sensors(arm, seed)
     th_m, q_m = sens.encoders(xs[:, 2:4], xs[:, 0:2])

@@ -1,0 +1,48 @@
+"""Sub-step convergence study of the plant's RK4 (how N_SUB was chosen).
+
+For each sub-step count, the plant starts from the recorded true state of the reference
+experiment (../shared/data) at many samples, is driven by the recorded tau_cmd for 50 ms, and is
+compared with the recorded true q_i and tau_f_i (an independent implementation, RK4 with 20
+sub-steps). Prints the worst error over all windows and the core's cost per sample.
+"""
+
+from __future__ import annotations
+
+import gzip
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mrm_cosim.plant import simulate_open_loop
+from mrm_cosim.plant.model import initial_state
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "reference_nominal.csv.gz"
+
+
+def main() -> None:
+    with gzip.open(DATA, "rt") as f:
+        d = np.genfromtxt(f, delimiter=",", names=True)
+    tau = np.column_stack([d["tau_cmd_1"], d["tau_cmd_2"]])
+    starts = range(0, len(tau) - 51, 61)
+    print(f"{len(starts)} windows of 50 ms; worst |error| against the reference's true signals")
+    print(f"{'n_sub':>5s} {'sub-step ms':>11s} {'q rad':>10s} {'tau_f Nm':>10s} {'us/sample':>10s}")
+    for ns in (4, 5, 8, 10, 20):
+        wq = wt = 0.0
+        simulate_open_loop(tau[:5], n_sub=ns)
+        t0 = time.perf_counter()
+        for k in starts:
+            x0 = initial_state(q0=(d["q_1"][k], d["q_2"][k]),
+                               q_dot0=(d["q_dot_1"][k], d["q_dot_2"][k]),
+                               theta0=(d["theta_1"][k], d["theta_2"][k]),
+                               theta_dot0=(d["theta_dot_1"][k], d["theta_dot_2"][k]))
+            o = simulate_open_loop(tau[k:k + 51], x0=x0, t0=d["time"][k], n_sub=ns)
+            for j in (1, 2):
+                wq = max(wq, np.abs(o[f"q_{j}"] - d[f"q_{j}"][k:k + 51]).max())
+                wt = max(wt, np.abs(o[f"tau_f_{j}"] - d[f"tau_f_{j}"][k:k + 51]).max())
+        us = (time.perf_counter() - t0) / (len(starts) * 51) * 1e6
+        print(f"{ns:5d} {1.0 / ns:11.3f} {wq:10.2e} {wt:10.2e} {us:10.1f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,65 @@
+"""Plant speed: real-time factor of the core and of the MRMPlant FMU, 80 s at 1 kHz.
+
+Run: ``make bench`` or ``.venv/bin/python benchmarks/plant_speed.py [--seconds 80]``.
+Prints wall times and real-time factors (simulated seconds per wall second). The torque is a
+sum of sinusoids, so the arm moves and reverses as in the paper's experiment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+
+import fmpy
+import numpy as np
+
+from mrm_cosim.fmi.build import build_fmu
+from mrm_cosim.plant import simulate_open_loop
+from mrm_cosim.plant.dynamics import N_SUB
+from mrm_cosim.plant.stepper import PlantStepper
+
+
+def torque(n: int) -> np.ndarray:
+    t = np.arange(n) * 1e-3
+    return np.column_stack([0.03 * np.sin(2 * np.pi * 0.5 * t) + 0.02 * np.sin(7.1 * t),
+                            0.01 * np.sin(2 * np.pi * 0.7 * t)])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=80.0)
+    s = ap.parse_args().seconds
+    n = int(round(s * 1000))
+    tau = torque(n + 1)
+    simulate_open_loop(tau[:10])  # compile or load the numba cache
+    rows = []
+    t0 = time.perf_counter()
+    simulate_open_loop(tau[:n])
+    rows.append(("core, batch (simulate_open_loop)", time.perf_counter() - t0))
+    st = PlantStepper.from_values({})
+    t0 = time.perf_counter()
+    for k in range(n):
+        st.advance(tau[k, 0], tau[k, 1], k * 1e-3, 1e-3)
+        st.outputs()
+    rows.append(("core, per step (PlantStepper)", time.perf_counter() - t0))
+    with tempfile.TemporaryDirectory() as d:
+        fmu = str(build_fmu("mrm_plant.py", __import__("pathlib").Path(d)))
+        inp = np.zeros(n + 1, dtype=[("time", float), ("tau_cmd_1", float), ("tau_cmd_2", float)])
+        inp["time"] = np.arange(n + 1) * 1e-3
+        inp["tau_cmd_1"], inp["tau_cmd_2"] = tau[:, 0], tau[:, 1]
+        for label, outputs in (("FMU under fmpy.simulate_fmu, 4 outputs recorded",
+                                ["q_1", "q_2", "tau_f_1", "tau_f_2"]),
+                               ("FMU under fmpy.simulate_fmu, all 16 outputs", None)):
+            t0 = time.perf_counter()
+            fmpy.simulate_fmu(fmu, stop_time=s, step_size=1e-3, output_interval=1e-3, input=inp,
+                              output=outputs)
+            rows.append((label, time.perf_counter() - t0))
+    print(f"plant speed, {s:g} s simulated at h_s = 1 ms, RK4 with {N_SUB} sub-steps")
+    print(f"{'what':52s} {'wall s':>8s} {'x real time':>12s} {'us/step':>8s}")
+    for label, wall in rows:
+        print(f"{label:52s} {wall:8.2f} {s / wall:12.1f} {wall / n * 1e6:8.1f}")
+
+
+if __name__ == "__main__":
+    main()

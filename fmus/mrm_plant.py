@@ -1,0 +1,45 @@
+"""MRMPlant: the 2-DOF harmonic-drive arm of MODEL.md as an FMI 2.0 co-simulation slave.
+
+A thin adapter over :class:`mrm_cosim.plant.Plant`: the ports are those of
+``mrm_cosim.ports``, the parameters every field of ``ArmParams`` and ``Effects`` plus the initial
+state. One ``do_step`` of ``h`` advances ``round(h / h_s)`` sample periods with ``tau_cmd`` held.
+Outputs at a communication point are the encoders of the state there, the current measured during
+the last sample, and the true signals.
+"""
+
+from pythonfmu import Fmi2Slave
+
+from mrm_cosim.fmi.slave import declare, report_error
+from mrm_cosim.plant.stepper import PlantStepper as PlantAdapter
+
+
+class MRMPlant(Fmi2Slave):
+    author = "mrm-cosim"
+    description = "2-DOF modular robot manipulator with harmonic-drive joints (MODEL.md)"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._mrm_error = None
+        self._core = None
+        declare(self, PlantAdapter.ports())
+
+    def exit_initialization_mode(self):
+        try:
+            self._core = PlantAdapter.from_values(self._values())
+        except ValueError as exc:
+            report_error(self, str(exc))
+            return
+        self._core.write_outputs(self)
+
+    def _values(self):
+        return {p.name: getattr(self, p.name) for p in PlantAdapter.ports()
+                if p.causality == "parameter"}
+
+    def do_step(self, current_time, step_size):
+        if self._mrm_error is not None:
+            raise ValueError(self._mrm_error)
+        msg = self._core.advance(self.tau_cmd_1, self.tau_cmd_2, current_time, step_size)
+        if msg is not None:
+            raise RuntimeError(msg)
+        self._core.write_outputs(self)
+        return True

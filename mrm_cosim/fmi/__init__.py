@@ -1,0 +1,1 @@
+"""FMI layer: pythonfmu adapter support, FMU building, the co-simulation master, SSP."""

@@ -1,0 +1,81 @@
+"""Build every FMU of the project with pythonfmu, then add the units of the port tables.
+
+``build_all(out)`` writes ``MRMPlant.fmu`` (and the other components' FMUs) into ``out``. The
+FMUs import ``mrm_cosim`` at run time: the host needs a Python with this project installed.
+pythonfmu writes no units, so the model description is rewritten with a ``UnitDefinitions``
+section and a ``unit`` on every Real variable (taken from the ``[unit]`` that ``declare`` puts at
+the end of each description).
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+#: script in fmus/ -> model identifier (the pythonfmu class name)
+FMU_SCRIPTS: dict[str, str] = {
+    "mrm_plant.py": "MRMPlant",
+}
+
+
+def fmus_dir() -> Path:
+    """The ``fmus/`` folder of the checkout this package runs from."""
+    d = Path(__file__).resolve().parents[2] / "fmus"
+    if not d.is_dir():
+        raise FileNotFoundError(f"FMU sources not found at {d}: install mrm-cosim from a checkout"
+                                " (pip install -e .)")
+    return d
+
+
+_UNIT_RE = re.compile(r"\s*\[([^\]]+)\]$")
+
+
+def add_units(fmu: Path) -> None:
+    """Rewrite ``modelDescription.xml`` inside ``fmu`` with units (see module doc)."""
+    with zipfile.ZipFile(fmu) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    root = ET.fromstring(members["modelDescription.xml"])
+    units: list[str] = []
+    for sv in root.iter("ScalarVariable"):
+        m = _UNIT_RE.search(sv.get("description", ""))
+        real = sv.find("Real")
+        if m and real is not None and m.group(1) not in ("1", ""):
+            real.set("unit", m.group(1))
+            if m.group(1) not in units:
+                units.append(m.group(1))
+    if units:
+        ud = ET.Element("UnitDefinitions")
+        for u in units:
+            ET.SubElement(ud, "Unit", name=u)
+        children = list(root)
+        pos = next((i + 1 for i, c in enumerate(children) if c.tag == "CoSimulation"), 0)
+        root.insert(pos, ud)
+    members["modelDescription.xml"] = ET.tostring(root, encoding="utf-8", xml_declaration=True)
+    tmp = fmu.with_suffix(".tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    tmp.replace(fmu)
+
+
+def build_fmu(script: str, out: Path) -> Path:
+    from pythonfmu.builder import FmuBuilder
+
+    out.mkdir(parents=True, exist_ok=True)
+    src = fmus_dir() / script
+    with tempfile.TemporaryDirectory() as tmp:
+        path = FmuBuilder.build_FMU(src, dest=tmp)
+        target = out / Path(path).name
+        shutil.move(str(path), target)
+    add_units(target)
+    return target
+
+
+def build_all(out: str | Path = "build/fmus") -> list[Path]:
+    """Build every FMU of :data:`FMU_SCRIPTS` into ``out``; returns their paths."""
+    out = Path(out)
+    return [build_fmu(script, out) for script in FMU_SCRIPTS]

@@ -1,0 +1,49 @@
+"""Every component's ports, declared once: name, causality, type, unit, description.
+
+The FMU adapters in ``fmus/`` register exactly these variables; the co-simulation master wires by
+these names; the SSP export takes the connectors from them. Parameters of the plant come from the
+dataclasses of :mod:`mrm_cosim.params` (their field metadata has unit and description).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Port:
+    name: str
+    causality: str  # "input" | "output" | "parameter"
+    unit: str
+    description: str
+    type: str = "Real"  # "Real" | "Integer"
+    start: float = 0.0
+
+
+def _joints(stem: str, causality: str, unit: str, desc: str) -> list[Port]:
+    return [Port(f"{stem}_{j}", causality, unit, f"{desc}, joint {j}") for j in (1, 2)]
+
+
+PLANT_INPUTS: list[Port] = _joints("tau_cmd", "input", "N.m",
+                                   "commanded motor torque (motor shaft), held over the step")
+PLANT_OUTPUTS: list[Port] = (
+    _joints("theta_meas", "output", "rad", "motor encoder, quantized motor-shaft angle")
+    + _joints("q_meas", "output", "rad", "link encoder, quantized link angle")
+    + _joints("current", "output", "A", "measured motor current during the last step")
+    + _joints("tau_sensor", "output", "N.m", "ideal joint-torque sensor (link side)")
+    + _joints("q", "output", "rad", "true link angle")
+    + _joints("q_dot", "output", "rad/s", "true link speed")
+    + _joints("theta", "output", "rad", "true motor-shaft angle")
+    + _joints("tau_f", "output", "N.m", "true flexspline torque (link side)")
+)
+PLANT_STATE_PARAMS: list[Port] = (
+    _joints("q0", "parameter", "rad", "initial link angle")
+    + _joints("q_dot0", "parameter", "rad/s", "initial link speed")
+    + _joints("theta0", "parameter", "rad", "initial motor-shaft angle")
+    + _joints("theta_dot0", "parameter", "rad/s", "initial motor-shaft speed")
+)
+PLANT_INT_PARAMS: list[Port] = [
+    Port("n_sub", "parameter", "1", "RK4 sub-steps per sample period h_s", "Integer", 10),
+]
+
+# Torque estimator (one instance per joint; parameters from mrm_cosim.estimator.EstimatorParams)
