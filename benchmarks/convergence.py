@@ -26,22 +26,24 @@ def main() -> None:
     tau = np.column_stack([d["tau_cmd_1"], d["tau_cmd_2"]])
     starts = range(0, len(tau) - 51, 61)
     print(f"{len(starts)} windows of 50 ms; worst |error| against the reference's true signals")
-    print(f"{'n_sub':>5s} {'sub-step ms':>11s} {'q rad':>10s} {'tau_f Nm':>10s} {'us/sample':>10s}")
-    for ns in (4, 5, 8, 10, 20):
+    print("n_sub sub-steps per sample; n_coarse where no motor nears zero speed (0: never)")
+    print(f"{'n_sub':>5s} {'n_coarse':>8s} {'q rad':>10s} {'tau_f Nm':>10s} {'us/sample':>10s}")
+    for ns, nc in ((4, 0), (5, 0), (8, 0), (10, 0), (20, 0), (10, 4), (10, 3), (10, 2)):
         wq = wt = 0.0
-        simulate_open_loop(tau[:5], n_sub=ns)
+        simulate_open_loop(tau[:5], n_sub=ns, n_coarse=nc)
         t0 = time.perf_counter()
         for k in starts:
             x0 = initial_state(q0=(d["q_1"][k], d["q_2"][k]),
                                q_dot0=(d["q_dot_1"][k], d["q_dot_2"][k]),
                                theta0=(d["theta_1"][k], d["theta_2"][k]),
                                theta_dot0=(d["theta_dot_1"][k], d["theta_dot_2"][k]))
-            o = simulate_open_loop(tau[k:k + 51], x0=x0, t0=d["time"][k], n_sub=ns)
+            o = simulate_open_loop(tau[k:k + 51], x0=x0, t0=d["time"][k], n_sub=ns,
+                                   n_coarse=nc)
             for j in (1, 2):
                 wq = max(wq, np.abs(o[f"q_{j}"] - d[f"q_{j}"][k:k + 51]).max())
                 wt = max(wt, np.abs(o[f"tau_f_{j}"] - d[f"tau_f_{j}"][k:k + 51]).max())
         us = (time.perf_counter() - t0) / (len(starts) * 51) * 1e6
-        print(f"{ns:5d} {1.0 / ns:11.3f} {wq:10.2e} {wt:10.2e} {us:10.1f}")
+        print(f"{ns:5d} {nc:8d} {wq:10.2e} {wt:10.2e} {us:10.1f}")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """MRMPlant: the 2-DOF harmonic-drive arm of MODEL.md as an FMI 2.0 co-simulation slave.
 
-A thin adapter over :class:`mrm_cosim.plant.Plant`: the ports are those of
+A thin adapter over :class:`mrm_cosim.plant.stepper.PlantStepper`: the ports are those of
 ``mrm_cosim.ports``, the parameters every field of ``ArmParams`` and ``Effects`` plus the initial
 state. One ``do_step`` of ``h`` advances ``round(h / h_s)`` sample periods with ``tau_cmd`` held.
 Outputs at a communication point are the encoders of the state there, the current measured during
@@ -10,7 +10,7 @@ the last sample, and the true signals.
 from pythonfmu import Fmi2Slave
 
 from mrm_cosim.fmi.slave import declare, report_error
-from mrm_cosim.plant.stepper import PlantStepper as PlantAdapter
+from mrm_cosim.plant.stepper import OUTPUT_NAMES, PlantStepper
 
 
 class MRMPlant(Fmi2Slave):
@@ -21,19 +21,18 @@ class MRMPlant(Fmi2Slave):
         super().__init__(**kwargs)
         self._mrm_error = None
         self._core = None
-        declare(self, PlantAdapter.ports())
+        self._out = [0.0] * len(OUTPUT_NAMES)
+        getters = {name: (lambda i=i: self._out[i]) for i, name in enumerate(OUTPUT_NAMES)}
+        self._params = [p.name for p in PlantStepper.ports() if p.causality == "parameter"]
+        declare(self, PlantStepper.ports(), getters)
 
     def exit_initialization_mode(self):
         try:
-            self._core = PlantAdapter.from_values(self._values())
+            self._core = PlantStepper.from_values({n: getattr(self, n) for n in self._params})
         except ValueError as exc:
             report_error(self, str(exc))
             return
-        self._core.write_outputs(self)
-
-    def _values(self):
-        return {p.name: getattr(self, p.name) for p in PlantAdapter.ports()
-                if p.causality == "parameter"}
+        self._out = self._core.out
 
     def do_step(self, current_time, step_size):
         if self._mrm_error is not None:
@@ -41,5 +40,4 @@ class MRMPlant(Fmi2Slave):
         msg = self._core.advance(self.tau_cmd_1, self.tau_cmd_2, current_time, step_size)
         if msg is not None:
             raise RuntimeError(msg)
-        self._core.write_outputs(self)
         return True

@@ -115,7 +115,7 @@ def test_50ms_windows_match_reference_experiment(reference, k):
 def test_first_second_from_rest_matches_reference(reference):
     d = reference
     tau = np.column_stack([d["tau_cmd_1"], d["tau_cmd_2"]])[:300]
-    o = simulate_open_loop(tau, n_sub=20)  # the reference's own sub-step
+    o = simulate_open_loop(tau, n_sub=20, n_coarse=0)  # the reference's own fixed sub-step
     for j in (1, 2):
         assert np.abs(o[f"q_{j}"] - d[f"q_{j}"][:300]).max() < 1e-7
         assert np.abs(o[f"tau_f_{j}"] - d[f"tau_f_{j}"][:300]).max() < 1e-5
@@ -196,3 +196,16 @@ def test_divergence_is_reported_not_nan():
         for _ in range(2000):
             pl.step(np.array([0.1, -0.1]))
     assert np.all(np.isfinite(pl.x))
+
+
+def test_stepper_noise_blocks_are_the_per_sample_stream():
+    from mrm_cosim.plant.stepper import PlantStepper
+
+    tau = 0.03 * np.sin(np.arange(5000)[:, None] * np.array([0.02, 0.031]))
+    batch = simulate_open_loop(tau)
+    st = PlantStepper.from_values({})
+    cur = []
+    for k in range(5000):
+        st.advance(tau[k, 0], tau[k, 1], k * 1e-3, 1e-3)
+        cur.append(st.outputs()["current_1"])
+    np.testing.assert_array_equal(np.array(cur), batch["current_1"])

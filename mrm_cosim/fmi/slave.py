@@ -13,7 +13,7 @@ Rules the adapters follow (each learned from a host):
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Mapping
 
 from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
@@ -21,11 +21,18 @@ from pythonfmu.enums import Fmi2Status
 from mrm_cosim.ports import Port
 
 
-def declare(slave: Fmi2Slave, ports: Iterable[Port]) -> None:
-    """Create an attribute per port (its start value) and register it with pythonfmu."""
+def declare(slave: Fmi2Slave, ports: Iterable[Port],
+            getters: Mapping[str, Callable[[], float]] | None = None) -> None:
+    """Create an attribute per port (its start value) and register it with pythonfmu.
+
+    ``getters`` maps output names to zero-argument callables that pythonfmu calls instead of
+    reading the attribute (the plant serves its outputs from one list updated per step).
+    """
+    getters = getters or {}
     for p in ports:
         kind = Integer if p.type == "Integer" else Real
         setattr(slave, p.name, int(p.start) if p.type == "Integer" else float(p.start))
+        extra = {"getter": getters[p.name]} if p.name in getters else {}
         desc = f"{p.description} [{p.unit}]"
         if p.causality == "input":
             var = kind(p.name, causality=Fmi2Causality.input,
@@ -34,7 +41,7 @@ def declare(slave: Fmi2Slave, ports: Iterable[Port]) -> None:
             var = kind(p.name, causality=Fmi2Causality.output,
                        variability=Fmi2Variability.continuous if p.type == "Real"
                        else Fmi2Variability.discrete,
-                       initial=Fmi2Initial.exact, description=desc)
+                       initial=Fmi2Initial.exact, description=desc, **extra)
         else:
             var = kind(p.name, causality=Fmi2Causality.parameter,
                        variability=Fmi2Variability.fixed, description=desc)

@@ -9,8 +9,9 @@ The system ``A(q) x_ddot = F`` of MODEL.md is solved in closed form: the motor-1
 block ``M(q) q_ddot = (F1 - F4, F2)``; then ``theta2_ddot = F4 / I_m2 - q1_ddot``.
 
 Integration: classical RK4 with the motor torque held over the sample period ``h_s`` and
-``n_sub`` equal sub-steps inside it (default :data:`N_SUB`, chosen by the convergence study in
-``benchmarks/convergence.py``; see README "Integrator").
+``n_sub`` equal sub-steps inside it (default :data:`N_SUB`), or ``n_coarse`` (:data:`N_COARSE`)
+in samples where no motor comes near zero speed (:func:`sample_step`); both chosen by the
+convergence study in ``benchmarks/convergence.py`` (README "Integrator").
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ from mrm_cosim.plant.effects import dahl_rate, dead_zone, friction_total
 N_STATE = 10
 #: RK4 sub-steps per sample period (0.1 ms at h_s = 1 ms), from the convergence study.
 N_SUB = 10
+#: sub-steps per sample when both motors are clear of zero speed (see :func:`sample_step`).
+N_COARSE = 4
 
 
 @nb.njit(cache=True, fastmath=FAST)
@@ -144,18 +147,18 @@ def rhs(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, dx: np.ndarra
 
 
 @nb.njit(cache=True, fastmath=FAST)
-def rk4_step(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
-             n_sub: int, hint: np.ndarray) -> None:
-    """Advance ``x`` in place by ``h`` with ``n_sub`` RK4 sub-steps, ``tau_m`` held."""
+def _rk4_loop(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float, n_sub: int,
+              hint: np.ndarray, k1: np.ndarray) -> None:
+    """``n_sub`` RK4 sub-steps over ``h``; ``k1`` holds ``f(t, x)`` on entry (reused)."""
     dt = h / n_sub
-    k1 = np.empty(N_STATE)
     k2 = np.empty(N_STATE)
     k3 = np.empty(N_STATE)
     k4 = np.empty(N_STATE)
     xt = np.empty(N_STATE)
     for s in range(n_sub):
         ts = t + s * dt
-        rhs(ts, x, tau_m, p, k1, hint)
+        if s > 0:
+            rhs(ts, x, tau_m, p, k1, hint)
         for i in range(N_STATE):
             xt[i] = x[i] + 0.5 * dt * k1[i]
         rhs(ts + 0.5 * dt, xt, tau_m, p, k2, hint)
@@ -167,6 +170,42 @@ def rk4_step(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float
         rhs(ts + dt, xt, tau_m, p, k4, hint)
         for i in range(N_STATE):
             x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def rk4_step(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
+             n_sub: int, hint: np.ndarray) -> None:
+    """Advance ``x`` in place by ``h`` with ``n_sub`` RK4 sub-steps, ``tau_m`` held."""
+    k1 = np.empty(N_STATE)
+    rhs(t, x, tau_m, p, k1, hint)
+    _rk4_loop(t, x, tau_m, p, h, n_sub, hint, k1)
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def sample_step(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
+                n_sub: int, n_coarse: int, hint: np.ndarray) -> int:
+    """Advance one sample period; returns the number of RK4 sub-steps taken.
+
+    The only stiff term is the friction's ``tanh(w / eps_w)`` near zero motor speed (a pole of
+    ``(f_c + f_s) / (eps_w gamma I_m)``, 7500 1/s here). When both motors stay clear of it for
+    the whole sample -- ``|w| > 2 |w_dot| h + 25 eps_w`` at its start, where ``sech^2`` is below
+    1e-21 -- the arm is smooth and ``n_coarse`` sub-steps suffice; otherwise ``n_sub`` are taken
+    (``benchmarks/convergence.py`` measures both). ``n_coarse = 0`` always takes ``n_sub``.
+    """
+    k1 = np.empty(N_STATE)
+    rhs(t, x, tau_m, p, k1, hint)
+    n = n_sub
+    if 0 < n_coarse < n_sub:
+        gamma = p[K.P_gamma]
+        margin = 25.0 * p[K.P_eps_w]
+        smooth = True
+        for j in range(2):
+            if abs(x[6 + j]) <= 2.0 * abs(k1[6 + j]) * h + margin * gamma:
+                smooth = False
+        if smooth:
+            n = n_coarse
+    _rk4_loop(t, x, tau_m, p, h, n, hint, k1)
+    return n
 
 
 @nb.njit(cache=True, fastmath=FAST)
@@ -191,7 +230,7 @@ def is_sane(x: np.ndarray) -> bool:
 
 @nb.njit(cache=True, fastmath=FAST)
 def simulate(x0: np.ndarray, t0: float, tau_cmd: np.ndarray, p: np.ndarray,
-             n_sub: int) -> tuple[np.ndarray, np.ndarray, int]:
+             n_sub: int, n_coarse: int = N_COARSE) -> tuple[np.ndarray, np.ndarray, int]:
     """Open-loop run: row k of ``tau_cmd`` (N x 2) held over sample k.
 
     Returns ``states`` (N+1 x 10, row k at ``t0 + k h_s``), ``tau_f`` (N+1 x 2) and the number of
@@ -208,7 +247,7 @@ def simulate(x0: np.ndarray, t0: float, tau_cmd: np.ndarray, p: np.ndarray,
         tf[0, j] = transmission(x, p, j)[0]
     for k in range(n):
         tm = motor_torque(tau_cmd[k], p)
-        rk4_step(t0 + k * h, x, tm, p, h, n_sub, hint)
+        sample_step(t0 + k * h, x, tm, p, h, n_sub, n_coarse, hint)
         if not is_sane(x):
             return xs, tf, k
         xs[k + 1] = x
@@ -219,7 +258,8 @@ def simulate(x0: np.ndarray, t0: float, tau_cmd: np.ndarray, p: np.ndarray,
 
 @nb.njit(cache=True, fastmath=FAST)
 def advance(t: float, x: np.ndarray, tau_cmd1: float, tau_cmd2: float, p: np.ndarray,
-            n_samples: int, n_sub: int, hint: np.ndarray, tau_f: np.ndarray) -> bool:
+            n_samples: int, n_sub: int, n_coarse: int, hint: np.ndarray,
+            tau_f: np.ndarray) -> bool:
     """Advance ``x`` in place by ``n_samples`` sample periods with the command held; write the
     final flexspline torques into ``tau_f``. One compiled call per communication step (the FMU's
     hot path). Returns False, leaving ``x`` at the last sane sample, if the state runs away."""
@@ -230,7 +270,7 @@ def advance(t: float, x: np.ndarray, tau_cmd1: float, tau_cmd2: float, p: np.nda
     tm = motor_torque(cmd, p)
     xt = x.copy()
     for k in range(n_samples):
-        rk4_step(t + k * h, xt, tm, p, h, n_sub, hint)
+        sample_step(t + k * h, xt, tm, p, h, n_sub, n_coarse, hint)
         if not is_sane(xt):
             return False
         x[:] = xt

@@ -13,11 +13,12 @@ import numpy as np
 
 from mrm_cosim.params import ArmParams, Effects, pack
 from mrm_cosim.plant.dynamics import (
+    N_COARSE,
     N_STATE,
     N_SUB,
     is_sane,
     motor_torque,
-    rk4_step,
+    sample_step,
     simulate,
     transmission,
 )
@@ -64,16 +65,19 @@ class Plant:
         Reference parameters and optional effects (validated here).
     x0
         Initial state (see :mod:`mrm_cosim.plant.dynamics`); default hanging at rest.
-    n_sub
-        RK4 sub-steps per sample period.
+    n_sub, n_coarse
+        RK4 sub-steps per sample period, near zero motor speed and elsewhere
+        (:func:`mrm_cosim.plant.dynamics.sample_step`; ``n_coarse = 0``: always ``n_sub``).
     """
 
     def __init__(self, arm: ArmParams | None = None, effects: Effects | None = None,
-                 x0: np.ndarray | None = None, n_sub: int = N_SUB, t0: float = 0.0) -> None:
+                 x0: np.ndarray | None = None, n_sub: int = N_SUB, t0: float = 0.0,
+                 n_coarse: int = N_COARSE) -> None:
         self.arm = (arm or ArmParams()).validate()
         self.effects = (effects or Effects()).validate()
         self.p = pack(self.arm, self.effects)
         self.n_sub = int(n_sub)
+        self.n_coarse = int(n_coarse)
         self.x = initial_state(gamma=self.arm.gamma) if x0 is None else np.array(x0, float)
         if self.x.shape != (N_STATE,):
             raise ValueError(f"x0 must have {N_STATE} entries, got {self.x.shape}")
@@ -93,7 +97,8 @@ class Plant:
             raise ValueError(f"tau_cmd is not finite: {tau_cmd}")
         x = self.x.copy()
         hint = self._hint.copy()
-        rk4_step(self.t, x, motor_torque(tau_cmd, self.p), self.p, self.arm.h_s, self.n_sub, hint)
+        sample_step(self.t, x, motor_torque(tau_cmd, self.p), self.p, self.arm.h_s, self.n_sub,
+                    self.n_coarse, hint)
         if not is_sane(x):
             raise DivergenceError(f"plant state diverged in the step from t = {self.t:.6g} s")
         self.current = self.sensors.current(tau_cmd)
@@ -116,8 +121,8 @@ class Plant:
 
 def simulate_open_loop(tau_cmd: np.ndarray, arm: ArmParams | None = None,
                        effects: Effects | None = None, x0: np.ndarray | None = None,
-                       n_sub: int = N_SUB, t0: float = 0.0,
-                       seed: int | None = None) -> dict[str, np.ndarray]:
+                       n_sub: int = N_SUB, t0: float = 0.0, seed: int | None = None,
+                       n_coarse: int = N_COARSE) -> dict[str, np.ndarray]:
     """Drive the plant with a torque record, row k held over sample k (MEASUREMENTS.md timing).
 
     Returns the columns of a measurement file for the N rows (sensors of row k at ``t_k``, the
@@ -131,7 +136,7 @@ def simulate_open_loop(tau_cmd: np.ndarray, arm: ArmParams | None = None,
         raise ValueError("tau_cmd holds a non-finite value")
     p = pack(arm, effects)
     x0 = initial_state(gamma=arm.gamma) if x0 is None else np.asarray(x0, float)
-    xs, tf, done = simulate(x0, t0, tau_cmd, p, int(n_sub))
+    xs, tf, done = simulate(x0, t0, tau_cmd, p, int(n_sub), int(n_coarse))
     n = tau_cmd.shape[0]
     if done < n:
         t = t0 + done * arm.h_s

@@ -21,7 +21,7 @@ from mrm_cosim.params import (
     pack,
     split,
 )
-from mrm_cosim.plant.dynamics import N_SUB, advance, transmission
+from mrm_cosim.plant.dynamics import N_COARSE, N_SUB, advance, transmission
 from mrm_cosim.plant.model import initial_state
 from mrm_cosim.plant.sensors import Sensors
 from mrm_cosim.ports import (
@@ -35,25 +35,45 @@ from mrm_cosim.ports import (
 _INT_FIELDS = {"seed"}
 
 
+#: output order of :attr:`PlantStepper.out` (the FMU's getters index it)
+OUTPUT_NAMES: tuple[str, ...] = tuple(p.name for p in PLANT_OUTPUTS)
+_NOISE_BLOCK = 4096
+
+
 class PlantStepper:
-    """One plant instance with named I/O; time advances in whole sample periods."""
+    """One plant instance with named I/O; time advances in whole sample periods.
+
+    The hot path (one FMU step) is one compiled call plus a few float operations: the outputs
+    are kept as a list of floats in the order of :data:`OUTPUT_NAMES`, and the current noise is
+    drawn in blocks (the same stream as two draws per sample, see ``Sensors``).
+    """
 
     def __init__(self, arm: ArmParams, effects: Effects, x0: np.ndarray, n_sub: int = N_SUB,
-                 t0: float = 0.0) -> None:
+                 t0: float = 0.0, n_coarse: int = N_COARSE) -> None:
         self.arm, self.effects = arm.validate(), effects.validate()
         if not 1 <= int(n_sub) <= 10000:
             raise ParameterError(f"parameter n_sub = {n_sub} is outside its allowed range "
                                  "[1, 10000]")
+        if not 0 <= int(n_coarse) <= 10000:
+            raise ParameterError(f"parameter n_coarse = {n_coarse} is outside its allowed range "
+                                 "[0, 10000]")
         self.p = pack(arm, effects)
         self.n_sub = int(n_sub)
+        self.n_coarse = int(n_coarse)
         self.x = np.array(x0, dtype=float)
         self.t = float(t0)
         self.hint = np.zeros(2)
         self.tau_f = np.array([transmission(self.x, self.p, j, 0.0)[0] for j in range(2)])
         self.sensors = Sensors(arm)
+        self._noise = np.empty((0, 2))
+        self._k = 0
         self.current = [0.0, 0.0]
         self._dm = 2.0 * math.pi / arm.N_m
         self._dl = 2.0 * math.pi / arm.N_l
+        self._tmax, self._kt, self._lsb = arm.tau_max, arm.K_t, arm.lsb_i
+        self._sig = arm.sigma_i
+        self.out: list[float] = [0.0] * len(OUTPUT_NAMES)
+        self._refresh()
 
     @staticmethod
     def ports() -> list[Port]:
@@ -74,15 +94,15 @@ class PlantStepper:
                 raise ParameterError(f"parameter {k} = {v!r} is not a finite number")
         plant_vals = {k: float(v) for k, v in values.items() if k in ALL_FIELDS}
         arm, eff = split(plant_vals)
-        g = arm.gamma
         x0 = initial_state(
             q0=(values.get("q0_1", 0.0), values.get("q0_2", 0.0)),
             q_dot0=(values.get("q_dot0_1", 0.0), values.get("q_dot0_2", 0.0)),
             theta0=(values.get("theta0_1", 0.0), values.get("theta0_2", 0.0)),
             theta_dot0=(values.get("theta_dot0_1", 0.0), values.get("theta_dot0_2", 0.0)),
-            gamma=g,
+            gamma=arm.gamma,
         )
-        return cls(arm, eff, x0, int(values.get("n_sub", N_SUB)))
+        return cls(arm, eff, x0, int(values.get("n_sub", N_SUB)),
+                   n_coarse=int(values.get("n_coarse", N_COARSE)))
 
     def advance(self, tau_cmd_1: float, tau_cmd_2: float, t: float, h: float) -> str | None:
         """Advance by ``h`` (a whole number of sample periods). Returns an error message, or
@@ -93,38 +113,34 @@ class PlantStepper:
                     f" period h_s = {self.arm.h_s!r} s")
         if not (math.isfinite(tau_cmd_1) and math.isfinite(tau_cmd_2)):
             return f"input tau_cmd is not finite at t = {t:.6g} s: ({tau_cmd_1}, {tau_cmd_2})"
-        if not advance(self.t, self.x, tau_cmd_1, tau_cmd_2, self.p, n, self.n_sub, self.hint,
-                       self.tau_f):
+        if not advance(self.t, self.x, tau_cmd_1, tau_cmd_2, self.p, n, self.n_sub,
+                       self.n_coarse, self.hint, self.tau_f):
             return f"plant state diverged in the step from t = {t:.6g} s (h = {h:g} s)"
         self.t += n * self.arm.h_s
-        self.current = self._current(tau_cmd_1, tau_cmd_2, n)
+        self._draw(n)
+        self.current = [self._amps(tau_cmd_1, 0), self._amps(tau_cmd_2, 1)]
+        self._refresh()
         return None
 
-    def _current(self, c1: float, c2: float, n: int) -> list[float]:
-        # one pair of draws per sample, as the in-process plant and the synthetic data draw
-        a = self.arm
-        noise = self.sensors.rng.standard_normal((n, 2))[-1] * a.sigma_i
-        out = []
-        for c, nz in zip((c1, c2), noise, strict=True):
-            c = min(max(c, -a.tau_max), a.tau_max)
-            out.append(a.lsb_i * round((c / a.K_t + nz) / a.lsb_i))
-        return out
+    def _draw(self, n: int) -> None:
+        # one pair of normal draws per sample; the current of the last sample is kept
+        self._k += n
+        while self._k > len(self._noise):
+            self._k -= len(self._noise)
+            self._noise = self.sensors.rng.standard_normal((_NOISE_BLOCK, 2))
+
+    def _amps(self, c: float, j: int) -> float:
+        c = min(max(c, -self._tmax), self._tmax)
+        lsb = self._lsb
+        return lsb * round((c / self._kt + self._noise[self._k - 1, j] * self._sig) / lsb)
+
+    def _refresh(self) -> None:
+        x0, x1, x2, x3, x4, x5, *_ = self.x.tolist()
+        f0, f1 = self.tau_f.tolist()
+        dm, dl = self._dm, self._dl
+        c = self.current
+        self.out[:] = [dm * round(x2 / dm), dm * round(x3 / dm), dl * round(x0 / dl),
+                       dl * round(x1 / dl), c[0], c[1], f0, f1, x0, x1, x4, x5, x2, x3, f0, f1]
 
     def outputs(self) -> dict[str, float]:
-        x = self.x
-        o = {}
-        for j in range(2):
-            i = j + 1
-            o[f"theta_meas_{i}"] = self._dm * round(x[2 + j] / self._dm)
-            o[f"q_meas_{i}"] = self._dl * round(x[j] / self._dl)
-            o[f"current_{i}"] = self.current[j]
-            o[f"tau_sensor_{i}"] = float(self.tau_f[j])
-            o[f"q_{i}"] = float(x[j])
-            o[f"q_dot_{i}"] = float(x[4 + j])
-            o[f"theta_{i}"] = float(x[2 + j])
-            o[f"tau_f_{i}"] = float(self.tau_f[j])
-        return o
-
-    def write_outputs(self, target: Any) -> None:
-        for k, v in self.outputs().items():
-            setattr(target, k, v)
+        return dict(zip(OUTPUT_NAMES, self.out, strict=True))
