@@ -45,7 +45,21 @@ PLANT_STATE_PARAMS: list[Port] = (
 PLANT_INT_PARAMS: list[Port] = [
     Port("n_sub", "parameter", "1", "RK4 sub-steps per sample period h_s", "Integer", 10),
     Port("n_coarse", "parameter", "1",
-         "RK4 sub-steps in samples where no motor nears zero speed (0: always n_sub)", "Integer", 4),
+         "RK4 sub-steps in samples where no motor nears zero speed (0: always n_sub)",
+         "Integer", 4),
 ]
 
 # Torque estimator (one instance per joint; parameters from mrm_cosim.estimator.EstimatorParams)
+ESTIMATOR_INPUTS: list[Port] = [
+    Port("theta_meas", "input", "rad", "motor encoder, quantized motor-shaft angle"),
+    Port("q_meas", "input", "rad", "link encoder, quantized link angle"),
+    Port("current", "input", "A", "measured motor current"),
+]
+ESTIMATOR_OUTPUTS: list[Port] = [
+    Port("tau_hat", "output", "N.m", "estimated flexspline torque (link side)"),
+    Port("tau_meas", "output", "N.m", "torque from the encoders, eq. (13), unfiltered"),
+    Port("robust_mode", "output", "1", "1 if the AREKF/RARKF took its robust branch, else 0",
+         "Integer"),
+]
+
+# --- decentralized joint controller (one FMU instance per joint), MODEL.md section 7 ---

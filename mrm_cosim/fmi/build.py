@@ -19,6 +19,7 @@ from xml.etree import ElementTree as ET
 #: script in fmus/ -> model identifier (the pythonfmu class name)
 FMU_SCRIPTS: dict[str, str] = {
     "mrm_plant.py": "MRMPlant",
+    "rarkf_estimator.py": "RarkfEstimator",
 }
 
 

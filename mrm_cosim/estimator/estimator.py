@@ -1,0 +1,240 @@
+"""Per-joint torque estimator: one object, one interface, six methods (MODEL.md sections 2, 6).
+
+``TorqueEstimator(params).step(theta_meas, q_meas, current) -> (tau_hat, tau_meas, mode)``
+runs one sample; :func:`estimate` runs a whole record. Methods (``EstimatorParams.method``):
+
+0. unfiltered: ``tau_hat = tau_meas`` of eq. (13);
+1. second-order low-pass ``omega^2 / (s^2 + 2 zeta omega s + omega^2)``, ZOH-discretized;
+2. standard Kalman filter, random walk ``x = tau_f`` with ``W, V``;
+3. AREKF: the RARKF with ``beta = 1`` (its ref. [10]);
+4. RARKF exactly as MODEL.md section 6 (``beta_k`` from the current, eq. (31));
+5. the project's method: the kinematic-error ripple ``e_ke(theta) = A_ke sin(2 theta +
+   phi_ke)`` (2 cycles per motor revolution, MODEL.md section 2) is added back to the encoder
+   torsion before the inversion, the residual ripple coefficients are refined on line by
+   recursive least squares on the differenced torsion (``ke_adapt``), and the compensated
+   measurement, whose error is now essentially link-encoder quantization, is filtered by a
+   RARKF with its own ``W5, V5, rho5, sigma5``.
+
+Every filter starts at its first measurement (``x = tau_meas_0``, ``P = V``, low-pass at rest
+there, ``Sbar = 0``), so the first output equals ``tau_meas_0``. The output ``tau_meas`` is
+always eq. (13) on the raw encoders (also for method 5). All state is plain Python floats.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from mrm_cosim.estimator.core import (
+    kf_predict,
+    lowpass_design,
+    lowpass_init,
+    rarkf_update,
+    rls_ke_update,
+)
+from mrm_cosim.estimator.params import EstimatorParams
+from mrm_cosim.plant.compliance import phi_inv
+
+
+class TorqueEstimator:
+    """Scalar torque estimator of one joint, with explicit state.
+
+    Parameters
+    ----------
+    params : EstimatorParams, optional
+        Validated on construction (``ParameterError`` names a bad field). Default: reference.
+    **changes
+        Field overrides applied to ``params``.
+
+    Attributes
+    ----------
+    x, P, sbar : float
+        Kalman/RARKF state (methods 2-5): estimate (N.m), its variance (N.m^2), observed
+        innovation variance.
+    z1, z2 : float
+        Low-pass state (method 1).
+    ke_a, ke_b : float
+        Method 5: residual ripple coefficients (rad) on ``sin 2theta``, ``cos 2theta``.
+    k : int
+        Number of samples processed.
+    """
+
+    def __init__(self, params: EstimatorParams | None = None, **changes: Any) -> None:
+        p = params if params is not None else EstimatorParams()
+        if changes:
+            p = p.replace(**changes)
+        self.params = p.validate()
+        self.method = int(p.method)
+        self._g = float(p.gamma)
+        self._c = (float(p.gamma), float(p.k_f0), float(p.c_f), float(p.k_w0), float(p.c_w))
+        self._robust = bool(p.robust)
+        if self.method == 5:
+            self._W, self._V, self._rho, self._sigma = (
+                float(p.W5),
+                float(p.V5),
+                float(p.rho5),
+                float(p.sigma5),
+            )
+        else:
+            self._W, self._V, self._rho = float(p.W), float(p.V), float(p.rho)
+            self._sigma = 0.0 if self.method == 3 else float(p.sigma)
+        if self.method == 2:
+            self._robust = False
+        self._coef = (
+            lowpass_design(float(p.omega), float(p.zeta), float(p.h_s))
+            if self.method == 1
+            else (0.0, 0.0, 0.0, 0.0, 0.0)
+        )
+        # e_ke = A sin(2 theta + phi) = Ac sin(2 theta) + As cos(2 theta)
+        self._Ac = float(p.A_ke) * math.cos(float(p.phi_ke))
+        self._As = float(p.A_ke) * math.sin(float(p.phi_ke))
+        self._adapt = bool(p.ke_adapt)
+        self._lam = float(p.ke_lambda)
+        self._p0 = float(p.ke_p0)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the state before the first sample."""
+        self.k = 0
+        self.x = 0.0
+        self.P = self._V
+        self.sbar = 0.0
+        self.z1 = 0.0
+        self.z2 = 0.0
+        self.ke_a = 0.0
+        self.ke_b = 0.0
+        self.ke_P = [self._p0, 0.0, self._p0]
+        self._s = self._cc = self._d0 = 0.0
+        self._tm = 0.0  # previous tau_meas (Newton start)
+        self._ty = 0.0  # previous compensated measurement (method 5)
+        self.tau_hat = 0.0
+        self.tau_meas = 0.0
+        self.mode = 0
+
+    def measurement(self, theta_meas: float, q_meas: float) -> float:
+        """``tau_meas`` of eq. (13) for these encoders, without changing the state."""
+        g, k_f0, c_f, k_w0, c_w = self._c
+        return phi_inv(theta_meas / g - q_meas, g, k_f0, c_f, k_w0, c_w, 1.0, 0.0, self._tm)
+
+    def step(self, theta_meas: float, q_meas: float, current: float) -> tuple[float, float, int]:
+        """Process one sample.
+
+        Parameters
+        ----------
+        theta_meas : float
+            Motor encoder, rad (motor shaft).
+        q_meas : float
+            Link encoder, rad.
+        current : float
+            Measured motor current, A (used by the RARKF's ``beta_k``, eq. (31)).
+
+        Returns
+        -------
+        tau_hat : float
+            Torque estimate, N.m (link side).
+        tau_meas : float
+            Eq. (13) on the raw encoders, N.m.
+        robust_mode : int
+            1 if the AREKF/RARKF took its robust branch this sample, else 0.
+        """
+        g, k_f0, c_f, k_w0, c_w = self._c
+        d = theta_meas / g - q_meas
+        tm = phi_inv(d, g, k_f0, c_f, k_w0, c_w, 1.0, 0.0, self._tm)
+        self._tm = tm
+        m = self.method
+        first = self.k == 0
+        self.k += 1
+        mode = 0
+        if m == 0:
+            out = tm
+        elif m == 1:
+            if first:
+                self.z1, self.z2 = lowpass_init(tm, self._coef)
+            b0, b1, b2, a1, a2 = self._coef
+            out = b0 * tm + self.z1
+            self.z1 = b1 * tm - a1 * out + self.z2
+            self.z2 = b2 * tm - a2 * out
+        else:
+            if m == 5:
+                y = self._compensated(theta_meas, d, first)
+            else:
+                y = tm
+            if first:
+                self.x, self.P, self.sbar = y, self._V, 0.0
+            else:
+                xp, Pp = kf_predict(self.x, self.P, self._W)
+                self.x, self.P, self.sbar, mode = rarkf_update(
+                    xp, Pp, y, self.sbar, current, self._V, self._rho, self._sigma, self._robust
+                )
+            out = self.x
+        self.tau_hat, self.tau_meas, self.mode = out, tm, mode
+        return out, tm, mode
+
+    def _compensated(self, theta: float, d: float, first: bool) -> float:
+        """Method 5: torque of the torsion with the kinematic-error model added back."""
+        g, k_f0, c_f, k_w0, c_w = self._c
+        s = math.sin(2.0 * theta)
+        c = math.cos(2.0 * theta)
+        d0 = d + self._Ac * s + self._As * c
+        if self._adapt and not first:
+            P = self.ke_P
+            self.ke_a, self.ke_b, P[0], P[1], P[2] = rls_ke_update(
+                self.ke_a,
+                self.ke_b,
+                P[0],
+                P[1],
+                P[2],
+                s - self._s,
+                c - self._cc,
+                self._d0 - d0,
+                self._lam,
+            )
+        self._s, self._cc, self._d0 = s, c, d0
+        y = phi_inv(d0 + self.ke_a * s + self.ke_b * c, g, k_f0, c_f, k_w0, c_w, 1.0, 0.0, self._ty)
+        self._ty = y
+        return y
+
+
+def estimate(
+    method: int | None,
+    theta_meas: np.ndarray,
+    q_meas: np.ndarray,
+    current: np.ndarray,
+    params: EstimatorParams | None = None,
+    **changes: Any,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run one estimator over a record (offline use).
+
+    Parameters
+    ----------
+    method : int or None
+        Method id 0..5 (overrides ``params.method``; None keeps it).
+    theta_meas, q_meas, current : array_like
+        Samples of one joint's motor encoder (rad), link encoder (rad), current (A).
+    params : EstimatorParams, optional
+        Default: the reference values. ``**changes`` override fields.
+
+    Returns
+    -------
+    tau_hat, tau_meas, robust_mode : ndarray
+        Per sample; identical to calling :meth:`TorqueEstimator.step` in a loop (it is that
+        loop, on plain floats, so that offline and per-step results agree to the bit).
+    """
+    if method is not None:
+        changes["method"] = int(method)
+    est = TorqueEstimator(params, **changes)
+    th = np.asarray(theta_meas, dtype=float).tolist()
+    qq = np.asarray(q_meas, dtype=float).tolist()
+    ii = np.asarray(current, dtype=float).tolist()
+    if not len(th) == len(qq) == len(ii):
+        raise ValueError("theta_meas, q_meas and current must have the same length")
+    n = len(th)
+    tau_hat = np.empty(n)
+    tau_m = np.empty(n)
+    mode = np.empty(n, dtype=np.int8)
+    step = est.step
+    for k in range(n):
+        tau_hat[k], tau_m[k], mode[k] = step(th[k], qq[k], ii[k])
+    return tau_hat, tau_m, mode

@@ -1,0 +1,307 @@
+"""Torque estimators (MODEL.md sections 2 and 6): core, accuracy on the reference data, FMU."""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mrm_cosim.estimator import (
+    EstimatorParams,
+    EstimatorStepper,
+    TorqueEstimator,
+    beta,
+    estimate,
+    lowpass_design,
+    tau_meas,
+)
+from mrm_cosim.estimator.core import lowpass_init, lowpass_step, rarkf_update
+from mrm_cosim.params import ParameterError
+from mrm_cosim.plant.compliance import phi
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "reference_nominal.csv.gz"
+P = EstimatorParams()
+COMP = (P.gamma, P.k_f0, P.c_f, P.k_w0, P.c_w)
+
+
+@pytest.fixture(scope="module")
+def ref() -> np.ndarray:
+    if not DATA.exists():
+        pytest.skip(f"reference experiment not found at {DATA} (expected ../shared/data)")
+    with gzip.open(DATA, "rt") as f:
+        return np.genfromtxt(f, delimiter=",", names=True)
+
+
+def _rms(e: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(e))))
+
+
+# --- eq. (13) and eq. (31) ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("q", [0.0, 0.37, -1.2])
+def test_tau_meas_round_trips_with_phi(q):
+    for tau in np.concatenate([np.linspace(-40.0, 40.0, 161), [1e-9, -3e-7, 12.0, -12.0]]):
+        d = phi(float(tau), *COMP)
+        theta = P.gamma * (d + q)
+        got = tau_meas(theta, q, *COMP)
+        assert abs(got - tau) <= 1e-9 * max(1.0, abs(tau)), (tau, got)
+
+
+def test_beta_follows_eq_31():
+    assert beta(0.0, 2.0) == 1.0
+    assert beta(0.3, 2.0) == 1.0  # (0.6)^2 < 1
+    assert beta(-0.5, 2.0) == 1.0  # exactly 1
+    assert beta(0.8, 2.0) == pytest.approx(2.56, rel=1e-15)
+    assert beta(-1.5, 3.0) == pytest.approx(20.25, rel=1e-15)
+    assert beta(5.0, 0.0) == 1.0  # sigma = 0: AREKF
+    # and the update uses it: same innovation, large current -> optimal, small -> robust
+    x, P_, sb, mode_hi = rarkf_update(0.0, 1e-4, 1.0, 0.0, 10.0, 0.02, 0.0, 2.0)
+    x, P_, sb, mode_lo = rarkf_update(0.0, 1e-4, 1.0, 0.0, 0.1, 0.02, 0.0, 2.0)
+    assert (mode_hi, mode_lo) == (0, 1)  # Sbar = 1 vs beta S = 400 * 0.0201 and 0.0201
+
+
+# --- filters ----------------------------------------------------------------------------------
+
+
+def test_lowpass_zoh_step_response_matches_continuous_design():
+    import control
+
+    h = 1e-3
+    for omega, zeta in ((2 * math.pi * 20.0, 5.0), (2 * math.pi * 5.0, 0.707), (300.0, 1.0)):
+        coef = lowpass_design(omega, zeta, h)
+        n = 400
+        z1 = z2 = 0.0
+        y = []
+        for _ in range(n):
+            out, z1, z2 = lowpass_step(1.0, z1, z2, coef)
+            y.append(out)
+        t = np.arange(n) * h
+        _, yc = control.step_response(control.tf([omega**2], [1, 2 * zeta * omega, omega**2]), T=t)
+        # ZOH is exact at the samples for a held input: only rounding remains
+        assert np.max(np.abs(np.asarray(y) - np.squeeze(yc))) < 1e-9
+    # at rest with a constant input, the filter stays there
+    z1, z2 = lowpass_init(0.7, coef)
+    assert lowpass_step(0.7, z1, z2, coef)[0] == pytest.approx(0.7, abs=1e-12)
+
+
+def _step_record(n=800, k0=100, tau1=2.0, seed=1):
+    """Encoders of a torque step 0 -> tau1 at sample k0, link encoder noise ~0.05 Nm."""
+    rng = np.random.default_rng(seed)
+    tau = np.where(np.arange(n) >= k0, tau1, 0.0)
+    q = 0.3 + 2e-5 * rng.standard_normal(n)
+    theta = np.array([P.gamma * (phi(float(t), *COMP) + 0.3) for t in tau])
+    current = tau / (P.gamma * 0.035)
+    return theta, q, current, tau
+
+
+def test_rarkf_without_robust_branch_is_the_kalman_filter(ref):
+    args = (ref["theta_meas_1"][:4000], ref["q_meas_1"][:4000], ref["current_1"][:4000])
+    kf, _, mk = estimate(2, *args)
+    for m in (3, 4):
+        rk, _, mr = estimate(m, *args, robust=0)
+        assert np.max(np.abs(rk - kf)) <= 1e-12
+        assert not mr.any() and not mk.any()
+    # with the branch enabled it does differ
+    assert np.max(np.abs(estimate(4, *args)[0] - kf)) > 1e-3
+
+
+def test_on_a_torque_step_robust_mode_engages_and_rarkf_is_twice_as_fast():
+    theta, q, current, tau = _step_record()
+    k0, tau1 = 100, 2.0
+
+    def t90(tau_hat):
+        hit = np.nonzero(tau_hat[k0:] >= 0.9 * tau1)[0]
+        assert hit.size, "never reached 90 % of the step"
+        return int(hit[0])
+
+    kf, _, _ = estimate(2, theta, q, current)
+    rk, _, mode = estimate(4, theta, q, current)
+    assert mode[k0 : k0 + 5].any(), "robust mode did not engage on the step"
+    assert t90(rk) <= 0.5 * t90(kf), (t90(rk), t90(kf))
+    # and settles: the last 200 samples are within the noise of the step value
+    assert abs(np.mean(rk[-200:]) - tau1) < 0.02
+
+
+def test_accuracy_ordering_on_the_reference_data(ref):
+    from scipy.signal import lfilter, lfilter_zi
+
+    for j in (1, 2):
+        args = (ref[f"theta_meas_{j}"], ref[f"q_meas_{j}"], ref[f"current_{j}"])
+        tf = ref[f"tau_f_{j}"]
+        kf, tm, _ = estimate(2, *args)
+        rk = estimate(4, *args)[0]
+        m5 = estimate(5, *args)[0]
+        # best-tuned low-pass over a grid (same ZOH filter, run with scipy for speed); it reaches
+        # its first-order limit (zeta >> 1) here, 0.121 / 0.0755 Nm
+        best = math.inf
+        for f in (1.0, 2.0, 3.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0):
+            for zeta in (0.5, 0.707, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0):
+                b0, b1, b2, a1, a2 = lowpass_design(2 * math.pi * f, zeta, P.h_s)
+                b, a = [b0, b1, b2], [1.0, a1, a2]
+                lp = lfilter(b, a, tm, zi=lfilter_zi(b, a) * tm[0])[0]
+                best = min(best, _rms(lp - tf))
+        e_kf, e_rk, e_m5 = _rms(kf - tf), _rms(rk - tf), _rms(m5 - tf)
+        assert e_m5 <= 0.5 * best, (j, e_m5, best)
+        assert e_rk <= best, (j, e_rk, best)
+        assert e_rk < e_kf, (j, e_rk, e_kf)
+
+
+def test_method5_learns_an_unknown_ripple(ref):
+    # no ripple model at all: the RLS refinement must find A_ke ~ 8e-5 rad by itself
+    args = (ref["theta_meas_2"], ref["q_meas_2"], ref["current_2"])
+    est = TorqueEstimator(method=5, A_ke=0.0)
+    for a in zip(*(x.tolist() for x in args), strict=True):
+        est.step(*a)
+    assert math.hypot(est.ke_a, est.ke_b) == pytest.approx(8e-5, rel=0.1)
+    rk = estimate(4, *args)[0]
+    m5 = estimate(5, *args, A_ke=0.0)[0]
+    assert _rms(m5 - ref["tau_f_2"]) < 0.5 * _rms(rk - ref["tau_f_2"])
+
+
+def test_estimate_equals_the_step_loop_and_first_output_is_tau_meas(ref):
+    args = [ref[c][:300].tolist() for c in ("theta_meas_1", "q_meas_1", "current_1")]
+    for m in range(6):
+        est = TorqueEstimator(method=m)
+        loop = np.array([est.step(*a) for a in zip(*args, strict=True)])
+        th, tm, mode = estimate(m, *args)
+        assert np.array_equal(loop[:, 0], th) and np.array_equal(loop[:, 1], tm)
+        assert np.array_equal(loop[:, 2], mode)
+        if m != 5:
+            assert th[0] == tm[0]
+
+
+# --- parameters -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("changes", "match"),
+    [
+        ({"method": 9}, "parameter method = 9"),
+        ({"method": 2.5}, "parameter method"),
+        ({"V": 0.0}, "parameter V = 0.0"),
+        ({"V": -1.0}, "parameter V"),
+        ({"W": float("nan")}, "parameter W = nan"),
+        ({"rho": -1.0}, "parameter rho"),
+        ({"zeta": 0.0}, "parameter zeta"),
+        ({"omega": 5000.0}, "parameter omega"),
+        ({"k_f0": -2500.0}, "parameter k_f0"),
+        ({"ke_lambda": 1.5}, "parameter ke_lambda"),
+        ({"robust": 3}, "parameter robust"),
+    ],
+)
+def test_bad_parameters_raise(changes, match):
+    with pytest.raises(ParameterError, match=match):
+        TorqueEstimator(**changes)
+    with pytest.raises(ParameterError, match=match.split(" =")[0]):
+        EstimatorStepper.from_values(changes)
+
+
+# --- FMU --------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def est_fmu(tmp_path_factory) -> str:
+    from mrm_cosim.fmi.build import build_fmu
+
+    return str(build_fmu("rarkf_estimator.py", tmp_path_factory.mktemp("est")))
+
+
+def test_fmu_validates_with_zero_problems(est_fmu):
+    import fmpy
+    from fmpy.validation import validate_fmu
+
+    assert validate_fmu(est_fmu) == []
+    md = fmpy.read_model_description(est_fmu)
+    names = {v.name: v for v in md.modelVariables}
+    for p in EstimatorStepper.ports():
+        assert names[p.name].causality == p.causality, p.name
+        assert names[p.name].type == p.type, p.name
+    assert names["tau_hat"].unit == "N.m" and names["method"].start == "4"
+
+
+def _slave(path, name, ints=None, reals=None):
+    import fmpy
+    from fmpy.fmi2 import FMU2Slave
+
+    md = fmpy.read_model_description(path)
+    s = FMU2Slave(
+        guid=md.guid,
+        unzipDirectory=fmpy.extract(path),
+        modelIdentifier=md.coSimulation.modelIdentifier,
+        instanceName=name,
+    )
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    s.instantiate()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    for k, v in (ints or {}).items():
+        s.setInteger([vr[k]], [int(v)])
+    for k, v in (reals or {}).items():
+        s.setReal([vr[k]], [float(v)])
+    s.exitInitializationMode()
+    return s, vr
+
+
+@pytest.mark.parametrize("method", [4, 5, 1])
+def test_fmu_equals_in_process_estimator(est_fmu, ref, method):
+    s, vr = _slave(est_fmu, f"e{method}", ints={"method": method})
+    est = TorqueEstimator(method=method)
+    ins = [vr[n] for n in ("theta_meas", "q_meas", "current")]
+    outs = [vr["tau_hat"], vr["tau_meas"]]
+    worst, modes = 0.0, 0
+    for k in range(500):
+        u = [float(ref[c][k]) for c in ("theta_meas_1", "q_meas_1", "current_1")]
+        s.setReal(ins, u)
+        s.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
+        want = est.step(*u)
+        got = s.getReal(outs)
+        mode = s.getInteger([vr["robust_mode"]])[0]
+        worst = max(worst, abs(got[0] - want[0]), abs(got[1] - want[1]))
+        assert mode == want[2]
+        modes += mode
+    assert worst <= 1e-12
+    if method in (4, 5):
+        assert modes > 0
+    s.terminate()
+    s.freeInstance()
+
+
+BAD_PARAM_SCRIPT = """
+import json, sys, fmpy
+logs = []
+def logger(env, instance, status, category, message):
+    logs.append(message.decode())
+name, value = sys.argv[2], sys.argv[3]
+value = int(value) if name in ("method", "robust", "ke_adapt") else float(value)
+try:
+    fmpy.simulate_fmu(sys.argv[1], stop_time=0.01, step_size=1e-3,
+                      start_values={name: value}, logger=logger, debug_logging=True)
+    print(json.dumps({"raised": None, "logs": logs}), flush=True)
+except Exception as e:
+    print(json.dumps({"raised": str(e), "status": getattr(e, "status", None), "logs": logs}),
+          flush=True)
+"""
+
+
+@pytest.mark.parametrize(("name", "value"), [("method", "9"), ("V", "0.0"), ("W", "nan")])
+def test_fmu_bad_parameter_gives_error_status_naming_it(est_fmu, name, value):
+    # each failing FMU in its own interpreter (see tests/test_plant_fmu.py::_run_isolated)
+    r = subprocess.run(
+        [sys.executable, "-c", BAD_PARAM_SCRIPT, est_fmu, name, value],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    lines = [x for x in r.stdout.splitlines() if x.startswith("{")]
+    assert lines, r.stdout + r.stderr
+    got = json.loads(lines[-1])
+    assert got["raised"] and "fmi2DoStep failed" in got["raised"]
+    assert got["status"] >= 3
+    assert any(f"parameter {name}" in m for m in got["logs"]), got["logs"]
