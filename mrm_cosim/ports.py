@@ -63,3 +63,23 @@ ESTIMATOR_OUTPUTS: list[Port] = [
 ]
 
 # --- decentralized joint controller (one FMU instance per joint), MODEL.md section 7 ---
+CONTROLLER_INPUTS: list[Port] = [
+    Port("theta_meas", "input", "rad", "motor encoder of this joint (motor shaft)"),
+    Port("q_meas", "input", "rad", "link encoder of this joint"),
+    Port("tau_hat", "input", "N.m", "estimated flexspline torque of this joint (link side)"),
+    Port("q_d", "input", "rad", "desired link angle"),
+    Port("q_d_dot", "input", "rad/s", "desired link speed"),
+    Port("q_d_ddot", "input", "rad/s2", "desired link acceleration"),
+]
+CONTROLLER_OUTPUTS: list[Port] = [
+    Port("tau_cmd", "output", "N.m", "motor torque command (motor shaft), held over the step"),
+    Port("r", "output", "rad/s", "filtered tracking error r = e_dot + lambda e (fed-back angle)"),
+    Port("q_fb", "output", "rad", "fed-back joint angle"),
+]
+
+# --- trajectory generator: sums of sinusoids with a smooth start (mrm_cosim.trajectory) ---
+TRAJECTORY_OUTPUTS: list[Port] = (
+    _joints("q_d", "output", "rad", "desired link angle")
+    + _joints("q_d_dot", "output", "rad/s", "desired link speed")
+    + _joints("q_d_ddot", "output", "rad/s2", "desired link acceleration")
+)

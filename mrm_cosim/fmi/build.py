@@ -20,6 +20,8 @@ from xml.etree import ElementTree as ET
 FMU_SCRIPTS: dict[str, str] = {
     "mrm_plant.py": "MRMPlant",
     "rarkf_estimator.py": "RarkfEstimator",
+    "decentralized_controller.py": "DecentralizedController",
+    "trajectory_generator.py": "TrajectoryGenerator",
 }
 
 

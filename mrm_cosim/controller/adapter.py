@@ -1,0 +1,93 @@
+"""The controller and the trajectory behind flat, named ports (what the FMU adapters need).
+
+:class:`ControllerCore` and :class:`TrajectoryCore` hold all the state of one FMU instance;
+``fmus/decentralized_controller.py`` and ``fmus/trajectory_generator.py`` only copy values
+between them and pythonfmu. No FMI import here.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from mrm_cosim.controller.law import JointController
+from mrm_cosim.controller.params import ControllerParams
+from mrm_cosim.params import ParameterError
+from mrm_cosim.ports import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, TRAJECTORY_OUTPUTS, Port
+from mrm_cosim.trajectory import SinusoidTrajectory, TrajectoryParams
+
+
+def _finite(values: dict[str, Any]) -> None:
+    for k, v in values.items():
+        if not math.isfinite(float(v)):
+            raise ParameterError(f"parameter {k} = {v!r} is not a finite number")
+
+
+class ControllerCore:
+    """One joint controller with named I/O; the law runs once per ``params.h``."""
+
+    def __init__(self, params: ControllerParams) -> None:
+        self.ctrl = JointController(params)
+
+    @staticmethod
+    def ports() -> list[Port]:
+        """Inputs, outputs and parameters, in FMU declaration order."""
+        params = [
+            Port(name, "parameter", unit, desc, "Integer" if is_int else "Real", default)
+            for name, unit, desc, default, is_int in ControllerParams.field_info()
+        ]
+        return CONTROLLER_INPUTS + CONTROLLER_OUTPUTS + params
+
+    @classmethod
+    def from_values(cls, values: dict[str, Any]) -> ControllerCore:
+        _finite(values)
+        return cls(ControllerParams.from_values(values))
+
+    def advance(self, io: Any, t: float, h: float) -> str | None:
+        """Run the law on the inputs of ``io`` (attributes named as the ports) for a
+        communication step ``h``; write the outputs to ``io``. Returns an error message or
+        None."""
+        hc = self.ctrl.p.h
+        n = round(h / hc)
+        if n < 1 or abs(n * hc - h) > 1e-9 * max(h, 1e-12):
+            return (
+                f"communication step {h!r} s is not a positive multiple of the controller's"
+                f" sample period h = {hc!r} s"
+            )
+        u = (io.theta_meas, io.q_meas, io.tau_hat, io.q_d, io.q_d_dot, io.q_d_ddot)
+        if not all(math.isfinite(v) for v in u):
+            return f"an input of the controller is not finite at t = {t:.6g} s: {u}"
+        c = self.ctrl
+        for _ in range(n):
+            tau = c.step(*u)
+        io.tau_cmd = tau
+        io.r = c.r
+        io.q_fb = c.q_fb
+        return None
+
+
+class TrajectoryCore:
+    """The reference generator with named outputs."""
+
+    def __init__(self, params: TrajectoryParams) -> None:
+        self.traj = SinusoidTrajectory(params)
+
+    @staticmethod
+    def ports() -> list[Port]:
+        params = [
+            Port(name, "parameter", unit, desc, "Real", default)
+            for name, unit, desc, default in TrajectoryParams.field_info()
+        ]
+        return TRAJECTORY_OUTPUTS + params
+
+    @classmethod
+    def from_values(cls, values: dict[str, Any]) -> TrajectoryCore:
+        _finite(values)
+        return cls(TrajectoryParams.from_values(values))
+
+    def write_outputs(self, io: Any, t: float) -> None:
+        for i in (1, 2):
+            qd, qdd, qddd = self.traj.joint(i, t)
+            setattr(io, f"q_d_{i}", qd)
+            setattr(io, f"q_d_dot_{i}", qdd)
+            setattr(io, f"q_d_ddot_{i}", qddd)

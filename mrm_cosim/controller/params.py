@@ -1,0 +1,202 @@
+"""Parameters of the decentralized joint controller (MODEL.md section 7, paper eqs. (36)-(48)).
+
+:class:`ControllerParams` is flat (every field is also an FMU parameter of
+``fmus/decentralized_controller.py``), frozen, and carries unit, description and allowed range
+in its field metadata. The defaults are the tuned set measured by ``benchmarks/tracking.py``
+(``mrm_cosim.controller.law`` gives the reasoning).
+
+Integer-valued fields (``kind``, ``feedback``, ``joint``) are stored as ``int``; their named
+values are the module constants ``KIND_*`` and ``FEEDBACK_*``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+from mrm_cosim.params import ArmParams, ParameterError, _p
+
+#: control law: the paper's decentralized robust law (41) / a PD baseline on the fed-back angle
+KIND_ROBUST, KIND_PD = 0, 1
+#: fed-back position: link encoder / motor encoder over gamma / motor angle corrected by the
+#: estimated torsion phi(tau_hat_lp) and the nominal kinematic error e_ke(theta_meas)
+FEEDBACK_LINK, FEEDBACK_MOTOR, FEEDBACK_CORRECTED = 0, 1, 2
+KIND_NAMES = {"robust": KIND_ROBUST, "pd": KIND_PD}
+FEEDBACK_NAMES = {"link": FEEDBACK_LINK, "motor": FEEDBACK_MOTOR, "corrected": FEEDBACK_CORRECTED}
+
+_POS = dict(lo=0.0, lo_open=True)
+_NONNEG = dict(lo=0.0, lo_open=False)
+_INT_FIELDS = ("kind", "feedback", "joint")
+
+
+def _i(default: int, desc: str, lo: int, hi: int) -> Any:
+    return _p(default, "1", desc, lo=lo, hi=hi, lo_open=False, hi_open=False)
+
+
+_ARM = ArmParams()
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Gains, filters and nominal model of one joint's controller (MODEL.md section 7).
+
+    Units: angles in rad of the joint (link side) unless "motor shaft" is said; torques in Nm
+    at the motor shaft (the controller's output ``tau_cmd`` is a motor torque); ``r`` in rad/s.
+    """
+
+    # --- structure (integers) ---
+    kind: int = _i(KIND_ROBUST, "control law: 0 robust law (41), 1 PD baseline", 0, 1)
+    feedback: int = _i(
+        FEEDBACK_CORRECTED,
+        "fed-back position: 0 link encoder, 1 motor encoder"
+        "/gamma, 2 motor/gamma + e_ke - phi(tau_hat_lp)",
+        0,
+        2,
+    )
+    joint: int = _i(1, "joint number i; i - 1 lower joints get coupling compensators", 1, 64)
+    # --- sampling ---
+    h: float = _p(_ARM.h_s, "s", "sample period of the control law", **_POS)
+    # --- nominal joint model (the controller's own values; may differ from the plant) ---
+    gamma: float = _p(_ARM.gamma, "1", "reduction ratio", lo=1.0, lo_open=False)
+    I_m: float = _p(_ARM.I_m, "kg.m2", "motor rotor + wave generator inertia", **_POS)
+    f_c: float = _p(_ARM.f_c, "N.m", "nominal Coulomb friction (motor shaft)", **_NONNEG)
+    f_s: float = _p(_ARM.f_s, "N.m", "nominal Stribeck excess (motor shaft)", **_NONNEG)
+    f_tau: float = _p(_ARM.f_tau, "s2/rad2", "nominal Stribeck shape on w", **_NONNEG)
+    b: float = _p(_ARM.b, "N.m.s/rad", "nominal viscous friction per rad/s of w", **_NONNEG)
+    eps_w: float = _p(0.01, "rad/s", "controller's smoothing of sgn(w) (noise of w)", **_POS)
+    k_f0: float = _p(_ARM.k_f0, "N.m/rad", "nominal flexspline stiffness at zero torque", **_POS)
+    c_f: float = _p(_ARM.c_f, "1/(N.m)", "nominal flexspline stiffening", **_POS)
+    k_w0: float = _p(_ARM.k_w0, "N.m/rad", "nominal wave-generator stiffness", **_POS)
+    c_w: float = _p(_ARM.c_w, "1/(N.m)", "nominal wave-generator stiffening", **_POS)
+    A_ke: float = _p(_ARM.A_ke, "rad", "nominal kinematic error amplitude (link side)", **_NONNEG)
+    phi_ke: float = _p(_ARM.phi_ke, "rad", "nominal kinematic error phase")
+    # --- error dynamics (38) and linear feedback ---
+    lam: float = _p(30.0, "1/s", "lambda of r = e_dot + lambda e (38)", **_POS)
+    k_r: float = _p(
+        0.08, "N.m.s/rad", "direct gain on r (added to (41); 0 = paper's law)", **_NONNEG
+    )
+    k_i: float = _p(
+        5.0, "N.m/rad", "integral gain on int r dt, every joint (added to (41))", **_NONNEG
+    )
+    m_v: float = _p(
+        2e-4,
+        "kg.m2",
+        "virtual rotor inertia on the measured motor acceleration "
+        "(damps the link modes under loop delay; added to (41))",
+        **_NONNEG,
+    )
+    f_a: float = _p(300.0, "Hz", "first-order low-pass of the motor acceleration", **_POS)
+    # --- friction-parameter uncertainty Y(w)'(u_pc + u_pv), (43)-(44) ---
+    k_p: float = _p(
+        0.002, "1", "adaptive PI gain k of u_pc (43), SI units of each element", **_NONNEG
+    )
+    rho_p1: float = _p(0.0, "N.m.s/rad", "robust bound on the viscous-parameter error", **_NONNEG)
+    rho_p2: float = _p(0.0, "N.m", "robust bound on the Coulomb-parameter error", **_NONNEG)
+    rho_p3: float = _p(0.0, "N.m", "robust bound on the Stribeck-level error", **_NONNEG)
+    rho_p4: float = _p(0.0, "s2/rad2", "robust bound on the Stribeck-shape error", **_NONNEG)
+    eps_p1: float = _p(0.05, "rad2/s2", "boundary layer of u_pv1 (on Y_1 r)", **_POS)
+    eps_p2: float = _p(0.05, "rad/s", "boundary layer of u_pv2 (on Y_2 r)", **_POS)
+    eps_p3: float = _p(0.05, "rad/s", "boundary layer of u_pv3 (on Y_3 r)", **_POS)
+    eps_p4: float = _p(0.05, "N.m.rad3/s3", "boundary layer of u_pv4 (on Y_4 r)", **_POS)
+    # --- non-parametric uncertainty u_u (42) ---
+    rho_f: float = _p(0.002, "N.m", "robust bound rho of u_u (42)", **_NONNEG)
+    eps_f: float = _p(0.05, "rad/s", "boundary layer of u_u (on r)", **_POS)
+    # --- coupling of lower joints u_jc + u_jv (45)-(46), one pair per lower joint ---
+    k2: float = _p(0.02, "N.m.s/rad", "proportional gain k2 of u_jc (45), on r", **_NONNEG)
+    k2i: float = _p(
+        0.4, "N.m/rad", "integral gain of u_jc (45), on int r dt (paper: k2^2)", **_NONNEG
+    )
+    rho_D1: float = _p(0.001, "N.m", "robust bound of u_jv1 (46)", **_NONNEG)
+    rho_D2: float = _p(0.0, "N.m", "robust bound of u_jv2 (46)", **_NONNEG)
+    eps_D1: float = _p(0.002, "N.m", "boundary layer of u_jv1 (on k2 r)", **_POS)
+    eps_D2: float = _p(0.002, "N.m", "boundary layer of u_jv2 (on k2 r)", **_POS)
+    adapt_max: float = _p(0.02, "N.m", "clamp of every adaptive (integral) torque", **_NONNEG)
+    # --- signal conditioning ---
+    f_tau_lp: float = _p(3.0, "Hz", "first-order low-pass of the fed-back torque tau_hat", **_POS)
+    f_v: float = _p(300.0, "Hz", "first-order low-pass of the differentiated angles", **_POS)
+    tau_max: float = _p(_ARM.tau_max, "N.m", "output clip (motor torque limit)", **_POS)
+
+    def validate(self) -> ControllerParams:
+        """Check every field against its range; raise :class:`ParameterError` naming it.
+
+        Returns ``self`` so that ``ControllerParams(...).validate()`` chains.
+        """
+        for f in fields(self):
+            lo, hi, lo_open, hi_open = f.metadata["range"]
+            v = getattr(self, f.name)
+            try:
+                x = float(v)
+            except (TypeError, ValueError):
+                raise ParameterError(f"parameter {f.name} = {v!r} is not a number") from None
+            ok = (
+                math.isfinite(x)
+                and (x > lo if lo_open else x >= lo)
+                and (x < hi if hi_open else x <= hi)
+            )
+            if f.name in _INT_FIELDS and ok:
+                ok = x == int(x)
+            if not ok:
+                lb, rb = ("(" if lo_open else "["), (")" if hi_open else "]")
+                kind = " (an integer)" if f.name in _INT_FIELDS else ""
+                raise ParameterError(
+                    f"parameter {f.name} = {v!r} is outside its allowed range"
+                    f"{kind} {lb}{lo:g}, {hi:g}{rb}"
+                )
+        for bad in ("f_tau_lp", "f_v", "f_a"):
+            if getattr(self, bad) < 0.5 / self.h:
+                continue
+            raise ParameterError(
+                f"parameter {bad} = {getattr(self, bad)!r} Hz is outside its "
+                f"allowed range (0, {0.5 / self.h:g}) Hz (Nyquist of h)"
+            )
+        return self
+
+    def replace(self, **changes: Any) -> ControllerParams:
+        return replace(self, **changes)
+
+    @classmethod
+    def pd_baseline(cls, **changes: Any) -> ControllerParams:
+        """The PD baseline on ``theta_meas / gamma`` with the robust law's bandwidth."""
+        return cls(kind=KIND_PD, feedback=FEEDBACK_MOTOR, **changes)
+
+    @classmethod
+    def delay_robust(cls, **changes: Any) -> ControllerParams:
+        """A set stable with up to 3 samples of loop delay (Jacobi co-simulation), at the price
+        of tracking (no integral, lower gain on r); see ``benchmarks/tracking.py``."""
+        vals: dict[str, Any] = dict(k_r=0.02, k_i=0.0, m_v=2e-4)
+        vals.update(changes)
+        return cls(**vals)
+
+    @classmethod
+    def from_values(cls, values: dict[str, Any]) -> ControllerParams:
+        """Build from a flat name -> value mapping (FMU parameters); validated; unknown names
+        are refused."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ParameterError(f"unknown controller parameter(s): {', '.join(unknown)}")
+        vals: dict[str, Any] = {}
+        for k, v in values.items():
+            if k in _INT_FIELDS:
+                fv = float(v)
+                if not math.isfinite(fv) or fv != int(fv):
+                    raise ParameterError(f"parameter {k} = {v!r} is not an integer")
+                vals[k] = int(fv)
+            else:
+                vals[k] = float(v)
+        return cls(**vals).validate()
+
+    @staticmethod
+    def field_info() -> list[tuple[str, str, str, Any, bool]]:
+        """(name, unit, description, default, is_integer) of every field, declaration order."""
+        return [
+            (
+                f.name,
+                f.metadata["unit"],
+                f.metadata["description"],
+                f.default,
+                f.name in _INT_FIELDS,
+            )
+            for f in fields(ControllerParams)
+        ]

@@ -1,0 +1,175 @@
+"""Desired joint trajectories: sums of sinusoids with a smooth start (MODEL.md section 7).
+
+Per joint ``i``::
+
+    g_i(t)   = offset_i + sum_k A_ik sin(2 pi f_ik t + phi_ik)
+    q_d_i(t) = s(t) g_i(t),   s(t) = 10 u^3 - 15 u^4 + 6 u^5,  u = clip(t / t_ramp, 0, 1)
+
+``s`` is the quintic smooth step (``s, s', s''`` are 0 at ``t = 0`` and ``s = 1, s' = s'' = 0``
+at ``t_ramp``), so ``q_d, q_d_dot, q_d_ddot`` all start at 0 whatever the phases: the arm starts
+hanging at rest (MODEL.md section 5) without a jump. Derivatives are exact (product rule).
+
+The default is the paper's experiment (its Figs. 7-8): a 0.5 rad sinusoid on each joint; the
+paper does not give the frequency, 0.5 Hz is used, with a 1 s ramp.
+
+:class:`TrajectoryParams` is flat (``amp_i_k``, ``freq_i_k``, ``phase_i_k`` for ``k = 1..3``,
+``offset_i``, ``t_ramp``) so that every field is an FMU parameter of
+``fmus/trajectory_generator.py``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+import numpy as np
+
+from mrm_cosim.params import ParameterError, _p
+
+N_JOINTS = 2
+N_COMP = 3
+
+_NONNEG = dict(lo=0.0, lo_open=False)
+
+
+@dataclass(frozen=True)
+class TrajectoryParams:
+    """Sum-of-sinusoid reference, three components per joint (unused ones: amplitude 0)."""
+
+    amp_1_1: float = _p(0.5, "rad", "joint 1, component 1: amplitude", lo=-10.0, hi=10.0)
+    freq_1_1: float = _p(
+        0.5, "Hz", "joint 1, component 1: frequency", lo=0.0, hi=50.0, lo_open=False
+    )
+    phase_1_1: float = _p(0.0, "rad", "joint 1, component 1: phase")
+    amp_1_2: float = _p(0.0, "rad", "joint 1, component 2: amplitude", lo=-10.0, hi=10.0)
+    freq_1_2: float = _p(
+        0.0, "Hz", "joint 1, component 2: frequency", lo=0.0, hi=50.0, lo_open=False
+    )
+    phase_1_2: float = _p(0.0, "rad", "joint 1, component 2: phase")
+    amp_1_3: float = _p(0.0, "rad", "joint 1, component 3: amplitude", lo=-10.0, hi=10.0)
+    freq_1_3: float = _p(
+        0.0, "Hz", "joint 1, component 3: frequency", lo=0.0, hi=50.0, lo_open=False
+    )
+    phase_1_3: float = _p(0.0, "rad", "joint 1, component 3: phase")
+    amp_2_1: float = _p(0.5, "rad", "joint 2, component 1: amplitude", lo=-10.0, hi=10.0)
+    freq_2_1: float = _p(
+        0.5, "Hz", "joint 2, component 1: frequency", lo=0.0, hi=50.0, lo_open=False
+    )
+    phase_2_1: float = _p(0.0, "rad", "joint 2, component 1: phase")
+    amp_2_2: float = _p(0.0, "rad", "joint 2, component 2: amplitude", lo=-10.0, hi=10.0)
+    freq_2_2: float = _p(
+        0.0, "Hz", "joint 2, component 2: frequency", lo=0.0, hi=50.0, lo_open=False
+    )
+    phase_2_2: float = _p(0.0, "rad", "joint 2, component 2: phase")
+    amp_2_3: float = _p(0.0, "rad", "joint 2, component 3: amplitude", lo=-10.0, hi=10.0)
+    freq_2_3: float = _p(
+        0.0, "Hz", "joint 2, component 3: frequency", lo=0.0, hi=50.0, lo_open=False
+    )
+    phase_2_3: float = _p(0.0, "rad", "joint 2, component 3: phase")
+    offset_1: float = _p(
+        0.0, "rad", "joint 1: constant offset (reached after the ramp)", lo=-10.0, hi=10.0
+    )
+    offset_2: float = _p(
+        0.0, "rad", "joint 2: constant offset (reached after the ramp)", lo=-10.0, hi=10.0
+    )
+    t_ramp: float = _p(1.0, "s", "duration of the smooth start (0: none)", **_NONNEG)
+
+    def validate(self) -> TrajectoryParams:
+        """Raise :class:`ParameterError` naming the first field outside its range."""
+        for f in fields(self):
+            lo, hi, lo_open, hi_open = f.metadata["range"]
+            v = getattr(self, f.name)
+            x = float(v)
+            ok = (
+                math.isfinite(x)
+                and (x > lo if lo_open else x >= lo)
+                and (x < hi if hi_open else x <= hi)
+            )
+            if not ok:
+                lb, rb = ("(" if lo_open else "["), (")" if hi_open else "]")
+                raise ParameterError(
+                    f"parameter {f.name} = {v!r} is outside its allowed range "
+                    f"{lb}{lo:g}, {hi:g}{rb}"
+                )
+        return self
+
+    def replace(self, **changes: float) -> TrajectoryParams:
+        return replace(self, **changes)
+
+    @classmethod
+    def from_values(cls, values: dict[str, Any]) -> TrajectoryParams:
+        """Build from a flat name -> value mapping (FMU parameters), validated."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ParameterError(f"unknown trajectory parameter(s): {', '.join(unknown)}")
+        return cls(**{k: float(v) for k, v in values.items()}).validate()
+
+    @staticmethod
+    def field_info() -> list[tuple[str, str, str, float]]:
+        """(name, unit, description, default) of every field, declaration order."""
+        return [
+            (f.name, f.metadata["unit"], f.metadata["description"], f.default)
+            for f in fields(TrajectoryParams)
+        ]
+
+
+class SinusoidTrajectory:
+    """Evaluates the reference of :class:`TrajectoryParams` (plain floats, no state)."""
+
+    def __init__(self, params: TrajectoryParams | None = None) -> None:
+        self.p = (params or TrajectoryParams()).validate()
+        p = self.p
+        self._comp = []
+        for i in range(1, N_JOINTS + 1):
+            c = []
+            for k in range(1, N_COMP + 1):
+                a = getattr(p, f"amp_{i}_{k}")
+                if a != 0.0:
+                    c.append(
+                        (
+                            a,
+                            2.0 * math.pi * getattr(p, f"freq_{i}_{k}"),
+                            getattr(p, f"phase_{i}_{k}"),
+                        )
+                    )
+            self._comp.append((getattr(p, f"offset_{i}"), c))
+
+    def _ramp(self, t: float) -> tuple[float, float, float]:
+        tr = self.p.t_ramp
+        if tr <= 0.0 or t >= tr:
+            return 1.0, 0.0, 0.0
+        if t <= 0.0:
+            return 0.0, 0.0, 0.0
+        u = t / tr
+        u2 = u * u
+        s = u2 * u * (10.0 - 15.0 * u + 6.0 * u2)
+        ds = 30.0 * u2 * (1.0 - u) ** 2 / tr
+        dds = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / (tr * tr)
+        return s, ds, dds
+
+    def joint(self, i: int, t: float) -> tuple[float, float, float]:
+        """``(q_d, q_d_dot, q_d_ddot)`` of joint ``i`` (1-based) at time ``t``."""
+        off, comp = self._comp[i - 1]
+        g, dg, ddg = off, 0.0, 0.0
+        for a, w, ph in comp:
+            sn = math.sin(w * t + ph)
+            cs = math.cos(w * t + ph)
+            g += a * sn
+            dg += a * w * cs
+            ddg -= a * w * w * sn
+        s, ds, dds = self._ramp(t)
+        return s * g, ds * g + s * dg, dds * g + 2.0 * ds * dg + s * ddg
+
+    def __call__(self, t: float) -> list[tuple[float, float, float]]:
+        """Every joint's ``(q_d, q_d_dot, q_d_ddot)`` at ``t``."""
+        return [self.joint(i, t) for i in range(1, N_JOINTS + 1)]
+
+    def sample(self, time: np.ndarray) -> dict[str, np.ndarray]:
+        """Arrays ``q_d_i, q_d_dot_i, q_d_ddot_i`` on a time grid."""
+        out: dict[str, np.ndarray] = {}
+        for i in range(1, N_JOINTS + 1):
+            v = np.array([self.joint(i, float(t)) for t in time]).reshape(-1, 3)
+            out[f"q_d_{i}"], out[f"q_d_dot_{i}"], out[f"q_d_ddot_{i}"] = v.T
+        return out
