@@ -1,11 +1,15 @@
 """Accuracy and speed of every torque estimator on the reference experiment.
 
 Prints, per joint, the RMS error vs the true ``tau_f`` of every method with its default
-parameters, the best-tuned second-order low-pass (grid over omega, zeta), and the median
-per-step time of ``TorqueEstimator.step`` for each method. ``--tune`` also repeats the grid
-searches behind the defaults of ``EstimatorParams`` (documented in its module docstring).
+parameters, the best-tuned second-order low-pass (grid over omega, zeta, tuned per data set and
+per joint), the ratios of the issue's targets, and the median per-step time of
+``TorqueEstimator.step`` for each method. ``--closed-loop SECONDS`` also evaluates the paper's
+closed-loop scenario (``mrm_cosim.monolithic.run_closed_loop(SECONDS)``, RARKF with the default
+parameters in the loop; every method then runs offline over its recorded samples). ``--tune``
+repeats the grid searches behind the defaults of ``EstimatorParams`` (documented in its module
+docstring) on every data set evaluated.
 
-Usage: ``python benchmarks/estimator_accuracy.py [--tune] [--data PATH]``
+Usage: ``python benchmarks/estimator_accuracy.py [--closed-loop 80] [--tune] [--data PATH]``
 """
 
 from __future__ import annotations
@@ -71,33 +75,40 @@ def step_time(method: int, d: np.ndarray, n: int = 5000) -> float:
     return float(np.median(t))
 
 
-def tune(d: np.ndarray, h: float) -> None:
-    joints = {
-        j: tuple(d[f"{c}_{j}"] for c in ("theta_meas", "q_meas", "current", "tau_f"))
+def _joints(d) -> dict[int, tuple[np.ndarray, ...]]:
+    return {
+        j: tuple(
+            np.asarray(d[f"{c}_{j}"], dtype=float)
+            for c in ("theta_meas", "q_meas", "current", "tau_f")
+        )
         for j in (1, 2)
     }
-    print("\nTuning (objective: the worse joint's ratio to that joint's best-tuned low-pass)")
-    tm = {j: estimate(0, *joints[j][:3])[1] for j in (1, 2)}
-    grid = {
-        (f, z): [rms(lowpass(tm[j], 2 * math.pi * f, z, h) - joints[j][3]) for j in (1, 2)]
-        for f in LP_F
-        for z in LP_ZETA
-    }
-    best = [min(v[k] for v in grid.values()) for k in (0, 1)]
-    key = min(grid, key=lambda g: max(grid[g][0] / best[0], grid[g][1] / best[1]))
+
+
+def tune(datasets: dict[str, dict], h: float) -> None:
+    """Grid searches behind the defaults; objective: the worst ratio to the best low-pass over
+    every (data set, joint)."""
+    sets = {(name, j): v for name, d in datasets.items() for j, v in _joints(d).items()}
     print(
-        f"  low-pass one setting for both joints: f = {key[0]} Hz, zeta = {key[1]}: "
-        f"RMS {grid[key][0]:.4f} / {grid[key][1]:.4f} Nm"
+        "\nTuning on "
+        + ", ".join(datasets)
+        + " (objective: the worst (data set, joint) ratio to its own best-tuned low-pass)"
     )
+    tm = {k: estimate(0, *v[:3])[1] for k, v in sets.items()}
+    best = {}
+    for k, v in sets.items():
+        best[k] = min(
+            rms(lowpass(tm[k], 2 * math.pi * f, z, h) - v[3]) for f in LP_F for z in LP_ZETA
+        )
     for m, names, values in (
         (
             4,
             ("W", "V", "rho", "sigma"),
             (
-                (3e-7, 1e-6, 3e-6, 1e-5),
-                (1e-2, 2e-2, 3e-2),
-                (10.0, 30.0, 100.0, 300.0),
-                (1.0, 2.0, 3.0),
+                (1e-8, 1e-7, 1e-6, 1e-5),
+                (0.02, 0.026, 0.032, 0.04),
+                (0.0, 0.3, 1.0, 10.0, 100.0),
+                (0.0, 2.0, 2.5, 3.0),
             ),
         ),
         (
@@ -109,57 +120,43 @@ def tune(d: np.ndarray, h: float) -> None:
         res = []
         for vals in itertools.product(*values):
             kw = dict(zip(names, vals, strict=True))
-            r = [rms(estimate(m, *joints[j][:3], **kw)[0] - joints[j][3]) for j in (1, 2)]
-            res.append((max(r[0] / best[0], r[1] / best[1]), kw, r))
+            r = {k: rms(estimate(m, *v[:3], **kw)[0] - v[3]) / best[k] for k, v in sets.items()}
+            res.append((max(r.values()), kw, r))
         res.sort(key=lambda t: t[0])
-        for worst, kw, r in res[:3]:
-            print(f"  method {m}: {kw}: RMS {r[0]:.4f} / {r[1]:.4f} Nm (ratio {worst:.3f})")
+        for worst, kw, r in res[:5]:
+            ratios = " ".join(f"{n}{j} {x:.3f}" for (n, j), x in r.items())
+            print(f"  method {m}: {kw}: worst {worst:.3f} ({ratios})")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, default=DATA)
-    ap.add_argument("--tune", action="store_true", help="repeat the tuning grids (minutes)")
-    args = ap.parse_args()
-    with gzip.open(args.data, "rt") as f:
-        d = np.genfromtxt(f, delimiter=",", names=True)
+def evaluate(d, label: str, timing: bool) -> dict[int, dict[str, float]]:
+    """Print the table of every method and the best-tuned low-pass for one data set."""
     p = EstimatorParams()
     h = p.h_s
-    print(f"Reference experiment {args.data.name}: {len(d)} samples at {1 / h:g} Hz\n")
-    print(
-        f"defaults: W={p.W:g} V={p.V:g} rho={p.rho:g} sigma={p.sigma:g} | low-pass "
-        f"f={p.omega / 2 / math.pi:g} Hz zeta={p.zeta:g} | method 5: W5={p.W5:g} V5={p.V5:g}"
-        f" rho5={p.rho5:g} sigma5={p.sigma5:g} A_ke={p.A_ke:g} ke_adapt={p.ke_adapt}\n"
-    )
     table: dict[int, dict[str, float]] = {}
     lp_best = {}
-    for j in (1, 2):
-        cols = tuple(d[f"{c}_{j}"] for c in ("theta_meas", "q_meas", "current"))
-        tf = d[f"tau_f_{j}"]
+    for j, (th, q, cur, tf) in _joints(d).items():
         row = {}
         for m, name in METHODS.items():
-            tau_hat, tm, mode = estimate(m, *cols)
+            tau_hat, tm, mode = estimate(m, th, q, cur)
             row[name] = rms(tau_hat - tf)
             row[f"{name}_robust"] = float(np.mean(mode))
         grid = [(rms(lowpass(tm, 2 * math.pi * f, z, h) - tf), f, z) for f in LP_F for z in LP_ZETA]
         lp_best[j] = min(grid)
         table[j] = row
     w = 26
+    print(f"\n{label}: {len(d['theta_meas_1'])} samples at {1 / h:g} Hz")
     print(
         f"{'RMS error vs true tau_f [Nm]':<{w}}{'joint 1':>10}{'joint 2':>10}"
-        f"{'robust (j1/j2)':>17}{'step time':>12}"
+        f"{'robust (j1/j2)':>17}" + (f"{'step time':>12}" if timing else "")
     )
     for m, name in METHODS.items():
-        t = step_time(m, d)
         rob = (
             f"{table[1][name + '_robust']:.2f}/{table[2][name + '_robust']:.2f}"
             if m in (3, 4, 5)
             else ""
         )
-        print(
-            f"{f'{m} {name}':<{w}}{table[1][name]:>10.4f}{table[2][name]:>10.4f}{rob:>17}"
-            f"{t * 1e6:>9.2f} us"
-        )
+        tcol = f"{step_time(m, d) * 1e6:>9.2f} us" if timing else ""
+        print(f"{f'{m} {name}':<{w}}{table[1][name]:>10.4f}{table[2][name]:>10.4f}{rob:>17}{tcol}")
     print(f"{'best-tuned low-pass':<{w}}{lp_best[1][0]:>10.4f}{lp_best[2][0]:>10.4f}")
     for j in (1, 2):
         print(
@@ -167,15 +164,60 @@ def main() -> None:
             f"(omega = {2 * math.pi * lp_best[j][1]:.1f} rad/s), zeta = {lp_best[j][2]:g}"
             f"  (grid f {LP_F[0]:g}..{LP_F[-1]:g} Hz x zeta {LP_ZETA[0]:g}..{LP_ZETA[-1]:g})"
         )
-    print("\nratios to the best-tuned low-pass (target: method 5 <= 0.5, RARKF <= 1):")
+    print("ratios to the best-tuned low-pass (targets: rarkf <= 1, < kalman; rarkf_ke <= 0.5):")
+    ok = True
     for j in (1, 2):
         b = lp_best[j][0]
+        r = {k: table[j][k] / b for k in ("rarkf", "kalman", "rarkf_ke")}
+        passed = r["rarkf"] <= 1.0 and r["rarkf"] < r["kalman"] and r["rarkf_ke"] <= 0.5
+        ok &= passed
         print(
-            f"  joint {j}: rarkf {table[j]['rarkf'] / b:.3f}, kalman {table[j]['kalman'] / b:.3f},"
-            f" rarkf_ke {table[j]['rarkf_ke'] / b:.3f}"
+            f"  joint {j}: rarkf {r['rarkf']:.3f}, kalman {r['kalman']:.3f},"
+            f" rarkf_ke {r['rarkf_ke']:.3f}  {'ok' if passed else 'FAIL'}"
+        )
+    table[0] = {"ok": float(ok)}
+    return table
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--tune", action="store_true", help="repeat the tuning grids (minutes)")
+    ap.add_argument(
+        "--closed-loop",
+        type=float,
+        metavar="SECONDS",
+        default=0.0,
+        help="also evaluate on the paper's closed-loop run of this length (RARKF in the loop)",
+    )
+    args = ap.parse_args()
+    with gzip.open(args.data, "rt") as f:
+        d = np.genfromtxt(f, delimiter=",", names=True)
+    datasets: dict[str, dict] = {"reference": {n: d[n] for n in d.dtype.names}}
+    p = EstimatorParams()
+    print(
+        f"defaults: W={p.W:g} V={p.V:g} rho={p.rho:g} sigma={p.sigma:g} | low-pass "
+        f"f={p.omega / 2 / math.pi:g} Hz zeta={p.zeta:g} | method 5: W5={p.W5:g} V5={p.V5:g}"
+        f" rho5={p.rho5:g} sigma5={p.sigma5:g} A_ke={p.A_ke:g} ke_adapt={p.ke_adapt}"
+    )
+    evaluate(datasets["reference"], f"Reference experiment {args.data.name}", timing=True)
+    if args.closed_loop > 0:
+        from mrm_cosim.monolithic import run_closed_loop
+
+        t0 = time.perf_counter()
+        res = run_closed_loop(args.closed_loop)
+        dt = time.perf_counter() - t0
+        if bool(res["diverged"]):
+            raise SystemExit("the closed-loop run diverged")
+        datasets["closed_loop"] = res
+        evaluate(
+            res,
+            f"Paper closed loop run_closed_loop({args.closed_loop:g}) ({dt:.1f} s), methods "
+            "run offline on its recorded samples (method 4 = the loop's own tau_hat)",
+            timing=False,
         )
     if args.tune:
-        tune(d, h)
+        tune(datasets, p.h_s)
 
 
 if __name__ == "__main__":

@@ -74,6 +74,70 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load(args: argparse.Namespace):
+    from mrm_cosim.cosim import ScenarioError, load_scenario
+
+    try:
+        return load_scenario(args.scenario, fmu_dir=getattr(args, "fmu_dir", None),
+                             build_missing=getattr(args, "build", False),
+                             log=lambda m: print(m, file=sys.stderr))
+    except ScenarioError as exc:
+        raise UserError(str(exc)) from None
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """Run a scenario (.toml or .ssp) with the project's master; write results.csv and plots."""
+    import os
+
+    from mrm_cosim.cosim import Master, ScenarioError, plot, text_progress, write_csv
+
+    sc = _load(args)
+    try:
+        master = Master(sc, algorithm=args.algorithm, stop_time=args.stop_time)
+    except ScenarioError as exc:
+        raise UserError(str(exc)) from None
+    out = Path(args.out or Path("out") / sc.name)
+    show = args.progress if args.progress is not None else (
+        sys.stderr.isatty() and master.n_steps >= 5000)
+    print(f"{sc.name}: {len(sc.components)} instances, {len(sc.connections)} connections, "
+          f"{master.n_steps} steps of {sc.step:g} s, {master.algorithm}"
+          + (f" (order {', '.join(master.order_used)})" if master.algorithm != "jacobi"
+             else ""), flush=True)
+    res = master.run(progress=text_progress() if show else None)
+    if show and res.stopped:
+        print(file=sys.stderr)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = write_csv(res, out / "results.csv")
+    pngs = [] if args.no_plots or len(res.time) < 2 else plot(res, out, sc.name)
+    print(f"{len(res.time)} rows -> {csv_path}" + (f", {len(pngs)} plots in {out}" if pngs
+                                                    else ""))
+    print(f"wall time {res.wall_time:.3f} s, real-time factor {res.rtf:.1f}")
+    if res.stopped:
+        print(f"mrm-cosim: run stopped: {res.stopped}", file=sys.stderr)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        code = 130 if res.interrupted else 1
+        if not res.interrupted:
+            # a pythonfmu FMU that failed can crash its host later, while Python cleans up
+            os._exit(code)
+        return code
+    return 0
+
+
+def cmd_export_ssp(args: argparse.Namespace) -> int:
+    """Write a scenario as an SSP 1.0 archive (FMUs under resources/, parameters, step)."""
+    from mrm_cosim.cosim import ScenarioError
+    from mrm_cosim.cosim.ssp import export_ssp
+
+    sc = _load(args)
+    try:
+        path = export_ssp(sc, args.output, algorithm=args.algorithm, stop_time=args.stop_time)
+    except ScenarioError as exc:
+        raise UserError(str(exc)) from None
+    print(path)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mrm-cosim", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -85,6 +149,31 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--stop-time", type=float, default=None, help="seconds to replay (all)")
     r.add_argument("--out", default="out/replay", help="output folder (default out/replay)")
     r.set_defaults(func=cmd_replay)
+    x = sub.add_parser("run", help="run a co-simulation scenario (.toml or .ssp)")
+    x.add_argument("scenario", help="scenario file (scenarios/*.toml) or an SSP archive")
+    x.add_argument("--out", default=None, help="output folder (default out/<scenario name>)")
+    x.add_argument("--algorithm", choices=["jacobi", "gauss-seidel"], default=None,
+                   help="stepping order (default: the scenario's)")
+    x.add_argument("--stop-time", type=float, default=None, help="stop time (s)")
+    x.add_argument("--fmu-dir", default=None,
+                   help="folder with the project's FMUs (instead of the scenario's paths)")
+    x.add_argument("--build", action="store_true",
+                   help="build the project's FMUs the scenario needs if they are missing")
+    x.add_argument("--no-plots", action="store_true", help="write results.csv only")
+    x.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar on stderr (default: on a terminal for long runs)")
+    x.set_defaults(func=cmd_run)
+    e = sub.add_parser("export-ssp", help="write a scenario as an SSP 1.0 archive")
+    e.add_argument("scenario", help="scenario file (scenarios/*.toml)")
+    e.add_argument("-o", "--output", required=True, help="archive to write (FILE.ssp)")
+    e.add_argument("--algorithm", choices=["jacobi", "gauss-seidel"], default=None,
+                   help="recorded in the archive's annotation (default: the scenario's)")
+    e.add_argument("--stop-time", type=float, default=None, help="stop time (s)")
+    e.add_argument("--fmu-dir", default=None,
+                   help="folder with the project's FMUs (instead of the scenario's paths)")
+    e.add_argument("--build", action="store_true",
+                   help="build the project's FMUs the scenario needs if they are missing")
+    e.set_defaults(func=cmd_export_ssp)
     return ap
 
 

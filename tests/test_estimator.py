@@ -129,27 +129,55 @@ def test_on_a_torque_step_robust_mode_engages_and_rarkf_is_twice_as_fast():
     assert abs(np.mean(rk[-200:]) - tau1) < 0.02
 
 
-def test_accuracy_ordering_on_the_reference_data(ref):
+def _best_lowpass(tm: np.ndarray, tf: np.ndarray) -> float:
+    """RMS error of the best-tuned low-pass over a grid (same ZOH filter, run with scipy)."""
     from scipy.signal import lfilter, lfilter_zi
 
+    best = math.inf
+    for f in (1.0, 2.0, 3.0, 5.0, 10.0, 20.0, 50.0, 100.0, 150.0, 200.0):
+        for zeta in (0.5, 0.707, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0):
+            b0, b1, b2, a1, a2 = lowpass_design(2 * math.pi * f, zeta, P.h_s)
+            b, a = [b0, b1, b2], [1.0, a1, a2]
+            lp = lfilter(b, a, tm, zi=lfilter_zi(b, a) * tm[0])[0]
+            best = min(best, _rms(lp - tf))
+    return best
+
+
+def _accuracy(data, j: int) -> tuple[float, float, float, float]:
+    """RMS errors of the Kalman filter, RARKF, method 5 and the best low-pass on joint j."""
+    args = (data[f"theta_meas_{j}"], data[f"q_meas_{j}"], data[f"current_{j}"])
+    tf = data[f"tau_f_{j}"]
+    kf, tm, _ = estimate(2, *args)
+    rk = estimate(4, *args)[0]
+    m5 = estimate(5, *args)[0]
+    return _rms(kf - tf), _rms(rk - tf), _rms(m5 - tf), _best_lowpass(tm, tf)
+
+
+def test_accuracy_ordering_on_the_reference_data(ref):
+    # the issue's targets with the default parameters; the best low-pass reaches its first-order
+    # limit (zeta >> 1) here, 0.121 / 0.0755 Nm; measured ratios rarkf 0.888 / 0.957, method 5
+    # 0.18 / 0.21 (params.py docstring)
     for j in (1, 2):
-        args = (ref[f"theta_meas_{j}"], ref[f"q_meas_{j}"], ref[f"current_{j}"])
-        tf = ref[f"tau_f_{j}"]
-        kf, tm, _ = estimate(2, *args)
-        rk = estimate(4, *args)[0]
-        m5 = estimate(5, *args)[0]
-        # best-tuned low-pass over a grid (same ZOH filter, run with scipy for speed); it reaches
-        # its first-order limit (zeta >> 1) here, 0.121 / 0.0755 Nm
-        best = math.inf
-        for f in (1.0, 2.0, 3.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0):
-            for zeta in (0.5, 0.707, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0):
-                b0, b1, b2, a1, a2 = lowpass_design(2 * math.pi * f, zeta, P.h_s)
-                b, a = [b0, b1, b2], [1.0, a1, a2]
-                lp = lfilter(b, a, tm, zi=lfilter_zi(b, a) * tm[0])[0]
-                best = min(best, _rms(lp - tf))
-        e_kf, e_rk, e_m5 = _rms(kf - tf), _rms(rk - tf), _rms(m5 - tf)
+        e_kf, e_rk, e_m5, best = _accuracy(ref, j)
         assert e_m5 <= 0.5 * best, (j, e_m5, best)
-        assert e_rk <= best, (j, e_rk, best)
+        assert e_rk <= 0.98 * best, (j, e_rk, best)
+        assert e_rk < e_kf, (j, e_rk, e_kf)
+
+
+def test_accuracy_ordering_in_the_paper_closed_loop():
+    # the same targets on the paper's closed-loop scenario (RARKF with the defaults in the loop),
+    # 20 s; measured ratios rarkf 0.90 / 0.81, method 5 0.42 / 0.35 (0.89 / 0.80 and 0.34 / 0.35
+    # over 80 s)
+    from mrm_cosim.monolithic import run_closed_loop
+
+    res = run_closed_loop(20.0)
+    assert not bool(res["diverged"])
+    for j in (1, 2):
+        e_kf, e_rk, e_m5, best = _accuracy(res, j)
+        # method 4 offline reproduces the loop's own estimate
+        assert _rms(res[f"tau_hat_{j}"] - res[f"tau_f_{j}"]) == pytest.approx(e_rk, rel=1e-9)
+        assert e_m5 <= 0.5 * best, (j, e_m5, best)
+        assert e_rk <= 0.95 * best, (j, e_rk, best)
         assert e_rk < e_kf, (j, e_rk, e_kf)
 
 

@@ -3,22 +3,60 @@
 :class:`EstimatorParams` is flat so that every field is also the name of an FMU parameter of
 ``fmus/rarkf_estimator.py``. The compliance fields default to the reference joint of
 ``reference_mrm2.toml`` (through :class:`mrm_cosim.params.ArmParams`); the filter fields default
-to values tuned on the reference experiment (see *Tuning* below).
+to values tuned on the reference experiment and the paper's closed loop (see *Tuning* below).
 
-Tuning (``benchmarks/estimator_accuracy.py --tune`` repeats it), reference experiment
-``shared/data/reference_nominal.csv.gz``, both joints with ONE set of values (the joints are the
-same module type), objective: the worse of the two joints' RMS error vs true ``tau_f``:
+Tuning (``benchmarks/estimator_accuracy.py --closed-loop 80 --tune`` repeats it): ONE set of
+values for both joints (the joints are the same module type, and the FMU is one per joint with
+the same defaults) and both data sets, the reference experiment
+``shared/data/reference_nominal.csv.gz`` (20 s, PD-controlled arm) and the paper's closed loop
+``mrm_cosim.monolithic.run_closed_loop(80.0)`` (RARKF with these defaults in the loop); objective:
+the worst (data set, joint) ratio of the RMS error vs true ``tau_f`` to that data set's and
+joint's own best-tuned low-pass (grid f 1..200 Hz x zeta 0.5..50; it reaches the first-order limit
+``zeta >> 1`` everywhere, and a wider grid up to 490 Hz x zeta 200 gains < 0.5 %).
 
-* ``V = 0.02 Nm^2`` is the variance of the unfiltered eq. (13) error (RMS 0.150 / 0.106 Nm on
-  joints 1 / 2: kinematic-error ripple plus link-encoder quantization); ``W = 1e-6 Nm^2`` per
-  sample was the best random-walk level for the RARKF on a grid 1e-7..1e-4. The standard
-  Kalman filter with the same ``W, V`` is worse (0.164 / 0.075 Nm): the ripple is not white
-  noise, and a fixed gain either passes it or lags.
-* ``rho = 100`` (Sbar averages about 100 samples) and ``sigma = 2 /A`` (``beta_k > 1`` above
-  0.5 A, about 1.75 Nm of link torque: under large load the robust branch is held back) came
-  from grids rho 0.5..1000, sigma 0.5..20. The optimum is flat: the best grid point
-  (``V = 0.03, rho = 10``) is 0.6 % better on the worse joint than these defaults.
-  Result: 0.117 / 0.071 Nm, 0.97 / 0.94 of each joint's own best-tuned low-pass.
+* RARKF (method 4): ``W = 1e-7 Nm^2``, ``V = 0.032 Nm^2``, ``rho = 0.3``, ``sigma = 2.5 /A``
+  (grid W 1e-9..1e-4, V 1e-3..1, rho 0..1000, sigma 0..10, then refined). RMS error, Nm, and
+  ratio to the best low-pass (reference: 0.1211 / 0.0755 Nm; closed loop 80 s: 0.0981 / 0.0472):
+
+  ========================  ===============  ===============
+  data set                  joint 1          joint 2
+  ========================  ===============  ===============
+  reference, RARKF          0.1075 (0.888)   0.0722 (0.957)
+  reference, Kalman same W  0.4132 (3.41)    0.0927 (1.23)
+  closed loop, RARKF        0.0870 (0.887)   0.0377 (0.799)
+  closed loop, Kalman       1.1831 (12.1)    0.2212 (4.69)
+  ========================  ===============  ===============
+
+  The binding case is the reference joint 2 (its torque carries a 50-100 Hz vibration of
+  0.055 Nm RMS that no causal filter of this measurement follows); over the whole grid no
+  setting does better than 0.948 there. Neighbours of the defaults (V 0.030..0.034, rho 0..0.5,
+  sigma 2.2..2.8, W 1e-8..3e-7) stay within 0.965 on every (data set, joint).
+  Why these values: the eq. (13) error is mostly the kinematic-error ripple (2 cycles per motor
+  revolution, RMS 0.10..0.15 Nm): a deterministic error whose frequency follows the motor speed,
+  not white noise. A random-walk Kalman filter is a first-order low-pass whatever ``W``: tuned per
+  data set it gets 0.98 / 0.99 (reference) and 1.13 / 0.98 (closed loop) of the best low-pass, and
+  the best ``W`` ranges over 2e-6..3e-4 between the data sets (the closed loop's torque moves 5-50
+  times faster). The former defaults (``W = 1e-6, V = 0.02, rho = 100, sigma = 2``) were such a
+  slow filter (corner about 1 Hz) with a rarely-taken robust branch (``Sbar`` averaged 100 samples
+  of mostly ripple, below ``V``): 0.966 / 0.940 on the reference but 0.972 / 1.466 in their own
+  closed loop, where joint 2 lagged its 0.5 Hz torque. Now the random walk is almost frozen (``W``
+  tiny) and the gain comes from the robust branch: with ``rho = 0.3`` ``Sbar`` is about the last
+  squared innovation, so the branch fires when the innovation is larger than
+  ``sqrt(beta (P + V))`` (0.18 Nm at ``beta = 1``, about the ripple's amplitude: a real torque
+  change), and inflates ``P`` by ``Sbar / (beta S)`` for as long as it lasts; innovations of
+  ripple size leave the estimate nearly still. ``sigma = 2.5`` (``beta > 1`` above 0.4 A) holds
+  the branch back under large load, where the ripple is large too (reference joint 1: 0.888
+  against 0.981 for the AREKF, ``sigma = 0``). Robust-mode fraction: 0.08 / 0.08 (reference), 0.25
+  / 0.10 (closed loop). The Kalman filter with the same ``W, V`` is then far worse (above); with
+  its own best ``W`` per data set (0.1184 / 0.0750 and 0.1106 / 0.0460 Nm) it is still worse than
+  the RARKF everywhere.
+  Checked on experiments not used for tuning (the project's PD baseline in
+  ``run_closed_loop(20, controller_kind="pd")``, sums of sinusoids): slow ones like the
+  reference (0.05..1 Hz, 0.04..0.35 rad, motor speed RMS 20..35 rad/s; 4 runs) give 0.77..0.92
+  on both joints (former defaults 1.00..1.10); fast ones (0.3..0.6 rad at 0.25..0.7 Hz plus
+  smaller components, motor speed RMS 80..130 rad/s; 4 runs) give 0.83..1.08 on joint 2 and
+  1.08..1.27 on joint 1, whose torque there has a large 20-50 Hz component (former defaults
+  0.92..1.40 and 1.21..1.69): there T1 is not met, by either set of values.
 * low-pass: on this data the best second-order filter is strongly over-damped: the error is
   smallest near its first-order limit (``zeta >> 1``, corner ``omega / (2 zeta)``), 0.121 /
   0.0755 Nm. The defaults ``omega = 2 pi 50 rad/s, zeta = 12`` are the one grid point (f
@@ -26,7 +64,8 @@ same module type), objective: the worse of the two joints' RMS error vs true ``t
 * method 5: once the kinematic-error model is removed, what is left of the measurement error
   is link-encoder quantization (RMS about 0.035 Nm = ``d_l k_f0 / sqrt(12)``). The best grid
   point (W5 3e-5..3e-4, V5 5e-4..2e-3, rho5 3..30, sigma5 1..5) is ``W5 = 3e-5,
-  V5 = 5e-4, rho5 = 30, sigma5 = 5``: 0.022 / 0.016 Nm, 0.18 / 0.21 of the best low-pass.
+  V5 = 5e-4, rho5 = 30, sigma5 = 5``: 0.022 / 0.016 Nm, 0.18 / 0.21 of the best low-pass
+  (closed loop 80 s: 0.0334 / 0.0165 Nm, 0.34 / 0.35).
   The recursive-least-squares refinement of the ripple coefficients uses ``ke_lambda =
   0.9999`` (10 s memory) and ``ke_p0 = 1`` (a prior standard deviation of about one
   quantization-noise level, 2e-5 rad, 25 % of ``A_ke``). It costs a little on the
@@ -97,13 +136,13 @@ class EstimatorParams:
     h_s: float = _p(_ARM.h_s, "s", "sample period", **POS)
     # --- Kalman / AREKF / RARKF (methods 2, 3, 4), MODEL.md section 6
     W: float = _p(
-        1e-6, "N.m2", "process-noise variance of the torque random walk, per sample", **POS
+        1e-7, "N.m2", "process-noise variance of the torque random walk, per sample", **POS
     )
-    V: float = _p(0.02, "N.m2", "measurement-noise variance of tau_meas", **POS)
+    V: float = _p(0.032, "N.m2", "measurement-noise variance of tau_meas", **POS)
     rho: float = _p(
-        100.0, "1", "forgetting factor of the observed innovation variance Sbar", **NONNEG
+        0.3, "1", "forgetting factor of the observed innovation variance Sbar", **NONNEG
     )
-    sigma: float = _p(2.0, "1/A", "redundancy scale: beta = (sigma i)^2 if > 1 else 1", **NONNEG)
+    sigma: float = _p(2.5, "1/A", "redundancy scale: beta = (sigma i)^2 if > 1 else 1", **NONNEG)
     # --- second-order low-pass w^2 / (s^2 + 2 zeta w s + w^2), ZOH (method 1)
     omega: float = _p(2.0 * math.pi * 50.0, "rad/s", "low-pass natural frequency", **POS)
     zeta: float = _p(12.0, "1", "low-pass damping ratio", **POS)

@@ -1,0 +1,474 @@
+"""Scenario files (TOML) and the checks made before anything runs.
+
+A scenario names its components (an FMU each, instantiated once per component, with parameter
+values), the connections between them, the communication step, the start and stop time, the
+algorithm and what to record. Example (``scenarios/smoke.toml`` is a complete one)::
+
+    name = "smoke"
+    description = "plant and two estimators, 1 s"
+    connections = [             # "source.output -> target.input" (TOML: before any [table])
+        "plant.theta_meas_1 -> estimator_1.theta_meas",
+    ]
+
+    [experiment]
+    start_time = 0.0
+    stop_time = 1.0
+    step = 1e-3                 # communication step (s)
+    algorithm = "jacobi"        # or "gauss-seidel"
+    # order = ["plant", "estimator_1"]   # Gauss-Seidel order (default: derived from the wiring)
+
+    [components.plant]
+    fmu = "../build/fmus/MRMPlant.fmu"   # relative to this file
+    every = 1                   # steps every n-th communication point (step n * step)
+    parameters = { seed = 1, h_s = 1e-3 }
+
+    [components.estimator_1]
+    fmu = "../build/fmus/RarkfEstimator.fmu"
+    parameters = { method = 4 }
+
+    [record]
+    variables = ["plant.q_1", "estimator_1.tau_hat"]
+    every = 1                   # a row every n-th communication point
+
+Connections may also be written as ``[[connection]]`` tables with ``from`` and ``to`` keys.
+An input may instead be held at a constant
+by giving it a value under ``parameters``. :func:`load_scenario` checks the file's structure;
+:func:`check_wiring` checks it against the FMUs' model descriptions. Both collect every problem
+and raise one :class:`ScenarioError` listing them all.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+ALGORITHMS = ("jacobi", "gauss-seidel")
+
+
+class ScenarioError(ValueError):
+    """Everything wrong with a scenario, found before it runs; ``problems`` lists them."""
+
+    def __init__(self, source: str, problems: list[str]) -> None:
+        self.source = source
+        self.problems = list(problems)
+        n = len(problems)
+        body = "; ".join(f"({i}) {p}" for i, p in enumerate(problems, 1))
+        super().__init__(f"{source}: {n} problem{'s' if n != 1 else ''}: {body}")
+
+
+@dataclass
+class Component:
+    name: str
+    fmu: Path
+    parameters: dict[str, float | int | bool] = field(default_factory=dict)
+    every: int = 1
+
+
+@dataclass(frozen=True)
+class Connection:
+    src: str
+    out: str
+    dst: str
+    inp: str
+
+    def __str__(self) -> str:
+        return f"{self.src}.{self.out} -> {self.dst}.{self.inp}"
+
+
+@dataclass
+class Scenario:
+    name: str
+    source: str
+    components: dict[str, Component]
+    connections: list[Connection]
+    step: float
+    stop_time: float
+    start_time: float = 0.0
+    algorithm: str = "jacobi"
+    order: list[str] | None = None
+    record: list[tuple[str, str]] = field(default_factory=list)
+    record_every: int = 1
+    description: str = ""
+    #: inputs without a connection or value keep their FMU start value (SSP import) instead of
+    #: being an error
+    allow_unconnected: bool = False
+
+    @property
+    def n_steps(self) -> int:
+        return int(round((self.stop_time - self.start_time) / self.step))
+
+
+# ------------------------------------------------------------------ model descriptions
+
+
+@dataclass(frozen=True)
+class Variable:
+    name: str
+    vr: int
+    causality: str
+    type: str  # Real | Integer | Boolean | String | Enumeration
+    start: Any
+
+
+@dataclass(frozen=True)
+class FmuInfo:
+    path: Path
+    guid: str
+    model_identifier: str
+    variables: dict[str, Variable]
+
+
+@lru_cache(maxsize=64)
+def _read_fmu(path: str, mtime: float) -> FmuInfo:
+    import fmpy
+
+    md = fmpy.read_model_description(path)
+    if md.coSimulation is None:
+        raise ValueError("not a co-simulation FMU")
+    vs = {v.name: Variable(v.name, v.valueReference, v.causality, v.type, v.start)
+          for v in md.modelVariables}
+    return FmuInfo(Path(path), md.guid, md.coSimulation.modelIdentifier, vs)
+
+
+def fmu_info(path: Path) -> FmuInfo:
+    """Variables of an FMU (cached per path and modification time)."""
+    p = Path(path).resolve()
+    return _read_fmu(str(p), p.stat().st_mtime)
+
+
+# ------------------------------------------------------------------ loading
+
+
+def _project_fmu_names() -> set[str]:
+    from mrm_cosim.fmi.build import FMU_SCRIPTS
+
+    return {f"{m}.fmu" for m in FMU_SCRIPTS.values()}
+
+
+def _split_var(ref: Any, what: str, problems: list[str]) -> tuple[str, str] | None:
+    if not isinstance(ref, str) or ref.count(".") < 1:
+        problems.append(f"{what} {ref!r} is not of the form instance.variable")
+        return None
+    inst, var = ref.strip().split(".", 1)
+    if not inst or not var:
+        problems.append(f"{what} {ref!r} is not of the form instance.variable")
+        return None
+    return inst, var
+
+
+def _number(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def parse_scenario(data: dict[str, Any], source: str, base: Path, *,
+                   fmu_dir: Path | None = None) -> tuple[Scenario, list[str], list[Path]]:
+    """Scenario from parsed TOML; returns it (possibly incomplete), the problems found and the
+    missing project FMUs (which ``mrm-cosim build`` can make)."""
+    problems: list[str] = []
+    missing_project: list[Path] = []
+    known_top = {"name", "description", "experiment", "components", "connections", "connection",
+                 "record"}
+    for k in sorted(set(data) - known_top):
+        problems.append(f"unknown top-level key {k!r} (known: {', '.join(sorted(known_top))})")
+
+    exp = data.get("experiment", {})
+    if not isinstance(exp, dict):
+        problems.append("[experiment] must be a table")
+        exp = {}
+    known_exp = {"start_time", "stop_time", "step", "algorithm", "order"}
+    for k in sorted(set(exp) - known_exp):
+        problems.append(f"unknown key experiment.{k} (known: {', '.join(sorted(known_exp))})")
+    start = exp.get("start_time", 0.0)
+    stop = exp.get("stop_time")
+    step = exp.get("step")
+    if not _number(start) or not math.isfinite(start):
+        problems.append(f"experiment.start_time = {start!r} is not a finite number")
+        start = 0.0
+    if stop is None:
+        problems.append("experiment.stop_time is missing")
+    elif not _number(stop) or not math.isfinite(stop):
+        problems.append(f"experiment.stop_time = {stop!r} is not a finite number")
+        stop = None
+    if step is None:
+        problems.append("experiment.step (the communication step, s) is missing")
+    elif not _number(step) or not math.isfinite(step) or step <= 0:
+        problems.append(f"experiment.step = {step!r} must be a number > 0")
+        step = None
+    algorithm = exp.get("algorithm", "jacobi")
+    if algorithm not in ALGORITHMS:
+        problems.append(f"experiment.algorithm = {algorithm!r} is not one of {ALGORITHMS}")
+        algorithm = "jacobi"
+    order = exp.get("order")
+    if order is not None and not (isinstance(order, list)
+                                  and all(isinstance(o, str) for o in order)):
+        problems.append("experiment.order must be a list of instance names")
+        order = None
+
+    comps: dict[str, Component] = {}
+    raw = data.get("components", {})
+    if not isinstance(raw, dict) or not raw:
+        problems.append("no [components.NAME] tables")
+        raw = {}
+    project = _project_fmu_names()
+    for name, c in raw.items():
+        if not isinstance(c, dict):
+            problems.append(f"components.{name} must be a table")
+            continue
+        if "." in name:
+            problems.append(f"instance name {name!r} must not contain '.'")
+        for k in sorted(set(c) - {"fmu", "parameters", "every"}):
+            problems.append(f"unknown key components.{name}.{k} (known: every, fmu, parameters)")
+        fmu = c.get("fmu")
+        if not isinstance(fmu, str) or not fmu:
+            problems.append(f"components.{name}.fmu (path of the FMU) is missing")
+            continue
+        path = Path(fmu)
+        if fmu_dir is not None and path.name in project:
+            path = Path(fmu_dir) / path.name
+        elif not path.is_absolute():
+            path = base / path
+        path = Path(_normpath(path))
+        if not path.is_file():
+            if path.name in project:
+                missing_project.append(path)
+            else:
+                problems.append(f"components.{name}.fmu: no FMU at {path}")
+        params = c.get("parameters", {})
+        if not isinstance(params, dict):
+            problems.append(f"components.{name}.parameters must be a table")
+            params = {}
+        for k, v in params.items():
+            if not (_number(v) or isinstance(v, bool)) or (_number(v) and not math.isfinite(v)):
+                problems.append(f"components.{name}.parameters.{k} = {v!r} is not a finite "
+                                "number or boolean")
+        every = c.get("every", 1)
+        if not isinstance(every, int) or isinstance(every, bool) or every < 1:
+            problems.append(f"components.{name}.every = {every!r} must be an integer >= 1")
+            every = 1
+        comps[name] = Component(name, path, dict(params), every)
+
+    conns: list[Connection] = []
+    raw_conns = list(data.get("connections", []) or [])
+    for t in data.get("connection", []) or []:
+        if isinstance(t, dict) and set(t) == {"from", "to"}:
+            raw_conns.append(f"{t['from']} -> {t['to']}")
+        else:
+            problems.append(f"[[connection]] {t!r} needs exactly the keys 'from' and 'to'")
+    for c in raw_conns:
+        if not isinstance(c, str) or c.count("->") != 1:
+            problems.append(f"connection {c!r} is not of the form 'a.output -> b.input'")
+            continue
+        a, b = (s.strip() for s in c.split("->"))
+        sa = _split_var(a, "connection source", problems)
+        sb = _split_var(b, "connection target", problems)
+        if sa and sb:
+            conns.append(Connection(sa[0], sa[1], sb[0], sb[1]))
+
+    rec = data.get("record", {})
+    if not isinstance(rec, dict):
+        problems.append("[record] must be a table")
+        rec = {}
+    for k in sorted(set(rec) - {"variables", "every"}):
+        problems.append(f"unknown key record.{k} (known: every, variables)")
+    record: list[tuple[str, str]] = []
+    for r in rec.get("variables", []):
+        s = _split_var(r, "recorded variable", problems)
+        if s:
+            record.append(s)
+    rec_every = rec.get("every", 1)
+    if not isinstance(rec_every, int) or isinstance(rec_every, bool) or rec_every < 1:
+        problems.append(f"record.every = {rec_every!r} must be an integer >= 1")
+        rec_every = 1
+
+    if stop is not None and stop <= start:
+        problems.append(f"experiment.stop_time = {stop!r} is not after start_time = {start!r}")
+    elif step is not None and stop is not None:
+        n = (stop - start) / step
+        if abs(n - round(n)) > 1e-6 * max(1.0, n):
+            problems.append(f"stop_time - start_time = {stop - start!r} s is not a whole "
+                            f"number of communication steps of {step!r} s")
+    sc = Scenario(name=str(data.get("name", Path(source).stem)), source=source,
+                  components=comps, connections=conns,
+                  step=float(step) if step is not None else math.nan,
+                  stop_time=float(stop if stop is not None else 0.0), start_time=float(start),
+                  algorithm=algorithm, order=order, record=record, record_every=rec_every,
+                  description=str(data.get("description", "")))
+    return sc, problems, missing_project
+
+
+def _normpath(p: Path) -> str:
+    import os
+
+    return os.path.normpath(str(p))
+
+
+def load_scenario(path: str | Path, *, fmu_dir: str | Path | None = None,
+                  build_missing: bool = False, check: bool = True,
+                  log=print) -> Scenario:
+    """Read and check a scenario file (``.toml``, or an ``.ssp`` archive, see
+    :func:`mrm_cosim.cosim.ssp.load_ssp`).
+
+    ``fmu_dir`` replaces the folder of the project's own FMUs (``MRMPlant.fmu``, ...).
+    A missing project FMU is built with :func:`mrm_cosim.fmi.build.build_all` when
+    ``build_missing`` (saying so through ``log``), else it is a problem naming
+    ``mrm-cosim build``. With ``check`` the wiring is checked against the FMUs
+    (:func:`check_wiring`). Raises :class:`ScenarioError` listing every problem.
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".ssp":
+        from mrm_cosim.cosim.ssp import load_ssp
+
+        sc = load_ssp(path)
+        if check:
+            check_wiring(sc)
+        return sc
+    if not path.is_file():
+        raise ScenarioError(str(path), [f"no scenario file at {path}"])
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioError(str(path), [f"not valid TOML: {exc}"]) from None
+    sc, problems, missing = parse_scenario(data, str(path), path.parent,
+                                           fmu_dir=Path(fmu_dir) if fmu_dir else None)
+    if missing and not build_missing:
+        for m in missing:
+            problems.append(f"project FMU {m} not built yet: run `mrm-cosim build --out "
+                            f"{m.parent}` (or `mrm-cosim run --build`)")
+    if problems:
+        # also the wiring problems among the components that can be read: all at once
+        try:
+            check_wiring(sc, missing_ok=True)
+        except ScenarioError as exc:
+            problems += [p for p in exc.problems if p not in problems]
+        raise ScenarioError(str(path), problems)
+    if missing:
+        from mrm_cosim.fmi.build import FMU_SCRIPTS, build_fmu
+
+        by_name = {f"{m}.fmu": s for s, m in FMU_SCRIPTS.items()}
+        for m in missing:
+            log(f"building missing project FMU {m}")
+            build_fmu(by_name[m.name], m.parent)
+    if check:
+        check_wiring(sc)
+    return sc
+
+
+# ------------------------------------------------------------------ wiring checks
+
+
+def _suggest(name: str, options) -> str:
+    m = difflib.get_close_matches(name, list(options), n=1)
+    return f" (did you mean {m[0]!r}?)" if m else ""
+
+
+def check_wiring(sc: Scenario, *, missing_ok: bool = False) -> dict[str, FmuInfo]:
+    """Check the scenario against the FMUs' model descriptions; returns the FMU info per
+    instance. Problems: unknown instance or variable, an unconnected input, two drivers on one
+    input, causality or type mismatch, a bad step (also: a component's step that is not a
+    multiple of its ``h_s`` parameter), unknown parameters. All are reported at once.
+    ``missing_ok``: skip components whose FMU file is missing (already reported)."""
+    problems: list[str] = []
+    infos: dict[str, FmuInfo] = {}
+    for name, c in sc.components.items():
+        if not Path(c.fmu).exists():
+            if not missing_ok:
+                problems.append(f"components.{name}.fmu: no FMU at {c.fmu}")
+            continue
+        try:
+            infos[name] = fmu_info(c.fmu)
+        except Exception as exc:  # noqa: BLE001 - any unreadable FMU is a user problem
+            problems.append(f"component {name}: cannot read FMU {c.fmu}: {exc}")
+
+    def var(inst: str, v: str, what: str) -> Variable | None:
+        if inst not in sc.components:
+            problems.append(f"{what}: unknown instance {inst!r}{_suggest(inst, sc.components)}")
+            return None
+        if inst not in infos:
+            return None
+        vs = infos[inst].variables
+        if v not in vs:
+            problems.append(f"{what}: {inst} ({infos[inst].model_identifier}) has no variable "
+                            f"{v!r}{_suggest(v, vs)}")
+            return None
+        return vs[v]
+
+    drivers: dict[tuple[str, str], list[Connection]] = {}
+    for c in sc.connections:
+        a = var(c.src, c.out, f"connection {c}")
+        b = var(c.dst, c.inp, f"connection {c}")
+        if a is not None and a.causality != "output":
+            problems.append(f"connection {c}: {c.src}.{c.out} is a {a.causality}, not an output")
+        if b is not None and b.causality != "input":
+            problems.append(f"connection {c}: {c.dst}.{c.inp} is a {b.causality}, not an input")
+        if a is not None and b is not None and a.type != b.type:
+            problems.append(f"connection {c}: type mismatch, {a.type} -> {b.type}")
+        if a is not None and a.type not in ("Real", "Integer"):
+            problems.append(f"connection {c}: {a.type} variables are not supported")
+        drivers.setdefault((c.dst, c.inp), []).append(c)
+    for (dst, inp), cs in drivers.items():
+        if len(cs) > 1:
+            problems.append(f"input {dst}.{inp} has {len(cs)} drivers: "
+                            + ", ".join(f"{c.src}.{c.out}" for c in cs))
+    for name, c in sc.components.items():
+        info = infos.get(name)
+        if info is None:
+            continue
+        for p, val in c.parameters.items():
+            v = info.variables.get(p)
+            if v is None:
+                problems.append(f"components.{name}.parameters: {info.model_identifier} has no "
+                                f"variable {p!r}{_suggest(p, info.variables)}")
+                continue
+            if v.causality not in ("parameter", "input"):
+                problems.append(f"components.{name}.parameters.{p}: is an {v.causality}, only "
+                                "parameters and inputs can be given values")
+            elif v.causality == "input" and (name, p) in drivers:
+                problems.append(f"input {name}.{p} is both connected and given a value")
+            if v.type == "Integer" and not (isinstance(val, int) or float(val).is_integer()):
+                problems.append(f"components.{name}.parameters.{p} = {val!r}: {p} is an Integer")
+            elif v.type not in ("Real", "Integer", "Boolean"):
+                problems.append(f"components.{name}.parameters.{p}: {v.type} is not supported")
+        if not sc.allow_unconnected:
+            for v in info.variables.values():
+                if (v.causality == "input" and (name, v.name) not in drivers
+                        and v.name not in c.parameters):
+                    problems.append(f"input {name}.{v.name} is not connected (connect it or "
+                                    f"give it a value under components.{name}.parameters)")
+        for pn in ("h_s", "h"):  # the sample period of the project's FMUs
+            if not sc.step > 0:
+                break
+            hs = info.variables.get(pn)
+            if hs is None or hs.causality != "parameter" or hs.type != "Real":
+                continue
+            try:
+                h_s = float(c.parameters.get(pn, hs.start))
+            except (TypeError, ValueError):
+                continue
+            h = c.every * sc.step
+            n = h / h_s if h_s > 0 else 0.0
+            if h_s > 0 and (round(n) < 1 or abs(n - round(n)) > 1e-9 * max(1.0, n)):
+                problems.append(f"component {name} steps {h!r} s ({c.every} x {sc.step!r} s), "
+                                f"not a whole multiple of its sample period {pn} = {h_s!r} s: "
+                                f"set its {pn} or its 'every'")
+    for inst, v in sc.record:
+        x = var(inst, v, f"recorded variable {inst}.{v}")
+        if x is not None and x.causality not in ("output", "input"):
+            problems.append(f"recorded variable {inst}.{v} is a {x.causality}; record outputs "
+                            "or inputs")
+        if x is not None and x.type not in ("Real", "Integer"):
+            problems.append(f"recorded variable {inst}.{v}: {x.type} is not supported")
+    if len(set(sc.record)) != len(sc.record):
+        problems.append("a variable is recorded twice")
+    if sc.order is not None:
+        bad = [o for o in sc.order if o not in sc.components]
+        if bad or sorted(sc.order) != sorted(sc.components):
+            problems.append(f"experiment.order {sc.order} must name every instance exactly "
+                            f"once{'; unknown: ' + ', '.join(bad) if bad else ''}")
+    if problems:
+        raise ScenarioError(sc.source, problems)
+    return infos

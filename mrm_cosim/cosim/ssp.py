@@ -1,0 +1,280 @@
+"""SSP 1.0 export and import.
+
+:func:`export_ssp` writes a scenario as a standard SSP archive: ``SystemStructure.ssd`` (one
+``ssd:Component`` per instance, with the scenario's instance names, an ``ssd:Connector`` for
+every input and output of its FMU, the parameter values inline as an ``ssv:ParameterSet`` named
+``initial``, and the connections), the FMUs under ``resources/``, and in
+``ssd:DefaultExperiment`` the start and stop time with the communication step as the Open
+Simulation Platform annotation ``osp:FixedStepAlgorithm baseStepSize`` (libcosim reads it;
+ecos takes the step as an argument). A component stepping every ``n``-th point gets an
+``osp:StepSizeHint``. An ``mrm-cosim`` annotation keeps what SSP has no place for (algorithm,
+Gauss-Seidel order, recorded variables); other tools ignore it.
+
+:func:`load_ssp` reads such an archive (or any SSP whose components are FMUs with inline or
+``.ssv`` parameter values) back as a :class:`~mrm_cosim.cosim.scenario.Scenario`. Unlike
+``fmpy.simulate_ssp``, inputs that are neither connected nor given a value simply keep their
+FMU start values.
+"""
+
+from __future__ import annotations
+
+import atexit
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+from mrm_cosim.cosim.scenario import (
+    Component,
+    Connection,
+    Scenario,
+    ScenarioError,
+    check_wiring,
+)
+
+NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+    "mrm": "https://github.com/mrm-cosim/annotations",
+}
+OSP_TYPE = "com.opensimulationplatform"
+MRM_TYPE = "org.mrm-cosim"
+PARAMETER_SET = "initial"
+for _p, _u in NS.items():
+    ET.register_namespace(_p, _u)
+
+
+def _q(tag: str) -> str:
+    p, t = tag.split(":")
+    return f"{{{NS[p]}}}{t}"
+
+
+def _num(v: float) -> str:
+    return repr(float(v))
+
+
+def build_ssd(sc: Scenario, sources: dict[str, str], *, algorithm: str | None = None,
+              stop_time: float | None = None) -> bytes:
+    """The ``SystemStructure.ssd`` of ``sc``; ``sources`` maps instance -> path in the archive."""
+    infos = check_wiring(sc)
+    root = ET.Element(_q("ssd:SystemStructureDescription"), {"version": "1.0",
+                                                             "name": sc.name})
+    system = ET.SubElement(root, _q("ssd:System"), {"name": sc.name})
+    if sc.description:
+        system.set("description", sc.description)
+    elements = ET.SubElement(system, _q("ssd:Elements"))
+    for name, c in sc.components.items():
+        info = infos[name]
+        comp = ET.SubElement(elements, _q("ssd:Component"), {
+            "name": name, "type": "application/x-fmu-sharedlibrary", "source": sources[name]})
+        conns = ET.SubElement(comp, _q("ssd:Connectors"))
+        for v in info.variables.values():
+            if v.causality in ("input", "output") and v.type in ("Real", "Integer"):
+                cn = ET.SubElement(conns, _q("ssd:Connector"), {"name": v.name,
+                                                                 "kind": v.causality})
+                ET.SubElement(cn, _q(f"ssc:{v.type}"))
+        if c.parameters:
+            pb = ET.SubElement(ET.SubElement(comp, _q("ssd:ParameterBindings")),
+                               _q("ssd:ParameterBinding"))
+            pv = ET.SubElement(pb, _q("ssd:ParameterValues"))
+            ps = ET.SubElement(pv, _q("ssv:ParameterSet"), {"version": "1.0",
+                                                            "name": PARAMETER_SET})
+            params = ET.SubElement(ps, _q("ssv:Parameters"))
+            for pname, val in c.parameters.items():
+                t = info.variables[pname].type
+                p = ET.SubElement(params, _q("ssv:Parameter"), {"name": pname})
+                if t == "Integer":
+                    ET.SubElement(p, _q("ssv:Integer"), {"value": str(int(val))})
+                elif t == "Boolean":
+                    ET.SubElement(p, _q("ssv:Boolean"), {"value": str(bool(val)).lower()})
+                else:
+                    ET.SubElement(p, _q("ssv:Real"), {"value": _num(val)})
+        if c.every != 1:
+            an = ET.SubElement(ET.SubElement(comp, _q("ssd:Annotations")),
+                               _q("ssc:Annotation"), {"type": OSP_TYPE})
+            ET.SubElement(an, _q("osp:StepSizeHint"), {"value": _num(c.every * sc.step)})
+    cons = ET.SubElement(system, _q("ssd:Connections"))
+    for c in sc.connections:
+        ET.SubElement(cons, _q("ssd:Connection"), {
+            "startElement": c.src, "startConnector": c.out,
+            "endElement": c.dst, "endConnector": c.inp})
+    stop = sc.stop_time if stop_time is None else stop_time
+    de = ET.SubElement(root, _q("ssd:DefaultExperiment"), {"startTime": _num(sc.start_time),
+                                                           "stopTime": _num(stop)})
+    anns = ET.SubElement(de, _q("ssd:Annotations"))
+    osp = ET.SubElement(anns, _q("ssc:Annotation"), {"type": OSP_TYPE})
+    ET.SubElement(ET.SubElement(osp, _q("osp:Algorithm")), _q("osp:FixedStepAlgorithm"),
+                  {"baseStepSize": _num(sc.step)})
+    mrm = ET.SubElement(anns, _q("ssc:Annotation"), {"type": MRM_TYPE})
+    attrs = {"algorithm": algorithm or sc.algorithm, "step": _num(sc.step),
+             "recordEvery": str(sc.record_every)}
+    if sc.order:
+        attrs["order"] = " ".join(sc.order)
+    ET.SubElement(mrm, _q("mrm:Experiment"), attrs)
+    rec = ET.SubElement(mrm, _q("mrm:Record"))
+    for inst, var in sc.record:
+        ET.SubElement(rec, _q("mrm:Variable"), {"name": f"{inst}.{var}"})
+    ET.indent(root, "  ")
+    return ET.tostring(root, encoding="utf-8", xml_declaration=True)
+
+
+def export_ssp(sc: Scenario, path: str | Path, *, algorithm: str | None = None,
+               stop_time: float | None = None) -> Path:
+    """Write ``sc`` as an SSP 1.0 archive at ``path`` (see the module doc); returns the path."""
+    path = Path(path)
+    if stop_time is not None and stop_time <= sc.start_time:
+        raise ScenarioError(sc.source, [f"stop time {stop_time!r} is not after the start time"
+                                        f" {sc.start_time!r}"])
+    # one copy of each FMU file under resources/, names made unique if two differ
+    sources: dict[str, str] = {}
+    files: dict[Path, str] = {}
+    for name, c in sc.components.items():
+        p = Path(c.fmu).resolve()
+        if p not in files:
+            arc = f"resources/{p.name}"
+            n = 2
+            while arc in files.values():
+                arc = f"resources/{p.stem}_{n}{p.suffix}"
+                n += 1
+            files[p] = arc
+        sources[name] = files[p]
+    ssd = build_ssd(sc, sources, algorithm=algorithm, stop_time=stop_time)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".part")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("SystemStructure.ssd", ssd)
+        for p, arc in files.items():
+            z.write(p, arc, compress_type=zipfile.ZIP_STORED)
+    tmp.replace(path)
+    return path
+
+
+# ------------------------------------------------------------------ import
+
+
+_EXTRACTED: list[str] = []
+
+
+def _cleanup() -> None:
+    for d in _EXTRACTED:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+atexit.register(_cleanup)
+
+
+def extract_ssp(path: str | Path, dest: str | Path | None = None) -> Path:
+    """Unpack an SSP archive (into a temporary folder removed at exit unless ``dest``);
+    returns the folder holding ``SystemStructure.ssd``."""
+    if dest is None:
+        dest = tempfile.mkdtemp(prefix="mrm-ssp-")
+        _EXTRACTED.append(dest)
+    dest = Path(dest)
+    with zipfile.ZipFile(path) as z:
+        z.extractall(dest)
+    return dest
+
+
+def _params(pset: ET.Element) -> dict[str, float | int | bool]:
+    out: dict[str, float | int | bool] = {}
+    for p in pset.iter(_q("ssv:Parameter")):
+        name = p.get("name", "")
+        for t, conv in (("Real", float), ("Integer", int),
+                        ("Boolean", lambda s: s.strip().lower() in ("true", "1"))):
+            e = p.find(_q(f"ssv:{t}"))
+            if e is not None:
+                out[name] = conv(e.get("value"))
+    return out
+
+
+def load_ssp(path: str | Path, *, step: float | None = None) -> Scenario:
+    """A :class:`Scenario` from an SSP archive (``.ssp``) or an extracted folder.
+
+    The step comes from ``step``, else the OSP ``FixedStepAlgorithm`` annotation, else the
+    ``mrm-cosim`` annotation; what is recorded from the ``mrm-cosim`` annotation, else every
+    connected output. Inputs without connection or value keep their start values."""
+    src = Path(path)
+    if not src.exists():
+        raise ScenarioError(str(src), [f"no SSP at {src}"])
+    problems: list[str] = []
+    try:
+        folder = src if src.is_dir() else extract_ssp(src)
+        root = ET.parse(folder / "SystemStructure.ssd").getroot()
+    except (zipfile.BadZipFile, ET.ParseError, OSError) as exc:
+        raise ScenarioError(str(src), [f"not a readable SSP archive: {exc}"]) from None
+    system = root.find(_q("ssd:System"))
+    if system is None:
+        raise ScenarioError(str(src), ["SystemStructure.ssd has no ssd:System"])
+    comps: dict[str, Component] = {}
+    every_hint: dict[str, float] = {}
+    for c in system.iter(_q("ssd:Component")):
+        name = c.get("name", "")
+        source = c.get("source", "")
+        fmu = (folder / source) if source else None
+        if fmu is None or not fmu.is_file():
+            problems.append(f"component {name}: FMU {source!r} not found in the archive")
+            continue
+        params: dict[str, float | int | bool] = {}
+        for pb in c.iter(_q("ssd:ParameterBinding")):
+            ref = pb.get("source")
+            if ref:
+                f = folder / ref
+                if not f.is_file():
+                    problems.append(f"component {name}: parameter file {ref!r} not found")
+                    continue
+                params.update(_params(ET.parse(f).getroot()))
+            else:
+                for ps in pb.iter(_q("ssv:ParameterSet")):
+                    params.update(_params(ps))
+                    break
+        for an in c.iter(_q("ssc:Annotation")):
+            hint = an.find(_q("osp:StepSizeHint"))
+            if an.get("type") == OSP_TYPE and hint is not None:
+                every_hint[name] = float(hint.get("value"))
+        comps[name] = Component(name, fmu, params)
+    conns = []
+    for c in system.iter(_q("ssd:Connection")):
+        conns.append(Connection(c.get("startElement", ""), c.get("startConnector", ""),
+                                c.get("endElement", ""), c.get("endConnector", "")))
+    de = root.find(_q("ssd:DefaultExperiment"))
+    start = float(de.get("startTime", 0.0)) if de is not None else 0.0
+    stop = de.get("stopTime") if de is not None else None
+    osp_step = None
+    mrm_exp = None
+    record: list[tuple[str, str]] = []
+    for an in root.iter(_q("ssc:Annotation")):
+        if an.get("type") == OSP_TYPE:
+            fs = an.find(f"{_q('osp:Algorithm')}/{_q('osp:FixedStepAlgorithm')}")
+            if fs is not None:
+                osp_step = float(fs.get("baseStepSize"))
+        elif an.get("type") == MRM_TYPE:
+            mrm_exp = an.find(_q("mrm:Experiment"))
+            for v in an.iter(_q("mrm:Variable")):
+                inst, var = v.get("name").split(".", 1)
+                record.append((inst, var))
+    h = step or osp_step or (float(mrm_exp.get("step")) if mrm_exp is not None else None)
+    if h is None or not h > 0:
+        problems.append("no communication step: the SSP has no osp:FixedStepAlgorithm "
+                        "baseStepSize (give one)")
+        h = 1.0
+    if stop is None:
+        problems.append("ssd:DefaultExperiment has no stopTime")
+        stop = start
+    for name, hint in every_hint.items():
+        if name in comps:
+            comps[name].every = max(1, round(hint / h))
+    if not record:
+        record = list(dict.fromkeys((c.src, c.out) for c in conns))
+    algorithm = mrm_exp.get("algorithm", "jacobi") if mrm_exp is not None else "jacobi"
+    order = (mrm_exp.get("order").split() if mrm_exp is not None and mrm_exp.get("order")
+             else None)
+    rec_every = int(mrm_exp.get("recordEvery", 1)) if mrm_exp is not None else 1
+    if problems:
+        raise ScenarioError(str(src), problems)
+    return Scenario(name=root.get("name") or src.stem, source=str(src), components=comps,
+                    connections=conns, step=h, stop_time=float(stop), start_time=start,
+                    algorithm=algorithm, order=order, record=record, record_every=rec_every,
+                    description=system.get("description", ""), allow_unconnected=True)

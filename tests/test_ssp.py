@@ -1,0 +1,145 @@
+"""SSP export/import, and our Jacobi master against libcosim and ecos on the exported SSP."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import numpy as np
+import pytest
+
+from mrm_cosim.cosim import Master, load_scenario, read_csv
+from mrm_cosim.cosim.ssp import NS, export_ssp, load_ssp
+
+REPO = Path(__file__).resolve().parents[1]
+SCEN = REPO / "scenarios"
+STOP = 2.0  # seconds compared with the other masters
+
+
+@pytest.fixture(scope="module")
+def smoke(fmu_dir):
+    assert (fmu_dir / "DecentralizedController.fmu").exists()
+    return load_scenario(SCEN / "smoke.toml", fmu_dir=fmu_dir)
+
+
+@pytest.fixture(scope="module")
+def ssp(smoke, tmp_path_factory) -> Path:
+    return export_ssp(smoke, tmp_path_factory.mktemp("ssp") / "smoke.ssp", stop_time=STOP)
+
+
+@pytest.fixture(scope="module")
+def ours(smoke):
+    return Master(smoke, algorithm="jacobi", stop_time=STOP).run()
+
+
+def test_archive_layout(ssp, smoke):
+    with zipfile.ZipFile(ssp) as z:
+        names = set(z.namelist())
+        root = ET.fromstring(z.read("SystemStructure.ssd"))
+    assert "SystemStructure.ssd" in names
+    assert {f"resources/{m}.fmu" for m in ("MRMPlant", "RarkfEstimator",
+                                           "DecentralizedController",
+                                           "TrajectoryGenerator")} <= names
+    comps = {c.get("name"): c for c in root.iter(f"{{{NS['ssd']}}}Component")}
+    assert list(comps) == list(smoke.components)
+    # every connected variable is a connector of its component
+    for c in smoke.connections:
+        for inst, var in ((c.src, c.out), (c.dst, c.inp)):
+            conn = [x.get("name") for x in comps[inst].iter(f"{{{NS['ssd']}}}Connector")]
+            assert var in conn
+    fs = root.find(f".//{{{NS['osp']}}}FixedStepAlgorithm")
+    assert float(fs.get("baseStepSize")) == smoke.step
+    de = root.find(f"{{{NS['ssd']}}}DefaultExperiment")
+    assert float(de.get("stopTime")) == STOP
+    params = {p.get("name") for p in comps["estimator_1"].iter(f"{{{NS['ssv']}}}Parameter")}
+    assert {"method", "h_s"} <= params
+
+
+def test_cli_export(fmu_dir, smoke, tmp_path):
+    out = tmp_path / "x.ssp"
+    r = subprocess.run([sys.executable, "-m", "mrm_cosim.cli", "export-ssp",
+                        str(SCEN / "smoke.toml"), "-o", str(out), "--fmu-dir", str(fmu_dir)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert load_ssp(out).components.keys() == smoke.components.keys()
+
+
+def test_master_runs_the_ssp_identically(ssp, ours):
+    sc = load_scenario(ssp)
+    assert sc.stop_time == STOP and sc.record == load_ssp(ssp).record
+    r = Master(sc).run()
+    for k in ours.columns:
+        assert np.array_equal(r[k], ours[k]), k
+
+
+def test_ssp_with_unconnected_inputs_runs(ssp, tmp_path):
+    """fmpy.simulate_ssp stops on unconnected inputs; ours keeps their start values."""
+    d = tmp_path / "x"
+    with zipfile.ZipFile(ssp) as z:
+        z.extractall(d)
+    ssd = d / "SystemStructure.ssd"
+    tree = ET.parse(ssd)
+    conns = tree.getroot().find(f".//{{{NS['ssd']}}}Connections")
+    for c in list(conns):
+        if c.get("endElement") == "plant":
+            conns.remove(c)
+    tree.write(ssd, xml_declaration=True, encoding="utf-8")
+    r = Master(load_ssp(d), stop_time=0.05).run()
+    assert r.stopped is None and len(r.time) == 51
+    # tau_cmd_i keep their start value 0: the arm hangs at rest
+    assert np.abs(r["plant.q_1"]).max() < 1e-9
+
+
+def _host(host: str, ssp: Path, out: Path) -> dict:
+    """libcosim / ecos in their own process (libcosim aborts its host on some FMU errors)."""
+    r = subprocess.run([sys.executable, "-m", "mrm_cosim.cosim.hosts", host, str(ssp),
+                        str(out)], capture_output=True, text=True, timeout=300)
+    lines = [x for x in r.stdout.splitlines() if x.startswith("{")]
+    assert r.returncode == 0 and lines, r.stdout + r.stderr
+    return json.loads(lines[-1])
+
+
+def _compare(ours, theirs: dict[str, np.ndarray]) -> dict[str, float]:
+    """Largest difference per variable relative to the variable's largest magnitude (a
+    relative error per sample is meaningless at zero crossings). The hosts' rows are the
+    points 1..n, ours 0..n."""
+    worst = {}
+    for k in ours.columns:
+        a = ours[k][1:]
+        b = theirs[k]
+        assert len(a) == len(b), k
+        worst[k] = float(np.abs(a - b).max() / max(np.abs(a).max(), 1e-300))
+    return worst
+
+
+def test_jacobi_equals_libcosim(ssp, ours, tmp_path):
+    """Same stepping semantics (libcosim's fixed_step_algorithm: N initialization iterations,
+    then every slave steps from the values of the previous point): agreement to round-off.
+    Measured: <= 1e-11 of each variable's range over 2 s (the only difference is the
+    communication time passed to doStep, integer nanoseconds in libcosim)."""
+    pytest.importorskip("libcosimpy")
+    _host("libcosim", ssp, tmp_path / "lc.csv")
+    worst = _compare(ours, read_csv(tmp_path / "lc.csv"))
+    assert max(worst.values()) <= 1e-9, worst
+
+
+def test_jacobi_equals_ecos(ssp, smoke, ours, tmp_path):
+    """ecos steps like libcosim but accumulates the communication time (t += h) where
+    libcosim and our default use t_0 + k h; the trajectory's q_d then differs by 2e-13 and
+    the closed loop (quantized encoders, Stribeck friction) amplifies that to 6e-9 of tau_f's
+    range in 2 s (measured). With the same time arithmetic (``accumulate_time``) our master
+    equals ecos to round-off."""
+    try:
+        import ecospy  # noqa: F401
+    except Exception as exc:  # its binary needs Debian's libtbb12 (.ci/run installs it)
+        pytest.skip(f"ecospy not usable here: {exc}")
+    _host("ecos", ssp, tmp_path / "ec.csv")
+    theirs = read_csv(tmp_path / "ec.csv")
+    assert max(_compare(ours, theirs).values()) <= 1e-7
+    same_t = Master(smoke, algorithm="jacobi", stop_time=STOP, accumulate_time=True).run()
+    worst = _compare(same_t, theirs)
+    assert max(worst.values()) <= 1e-9, worst
