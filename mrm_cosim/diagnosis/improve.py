@@ -1,0 +1,322 @@
+"""Add effects to the model, fit them on the first 70 % of a file, score the last 30 %.
+
+The fit minimises the weighted equation-error residuals (``residuals.py``) of the training part
+with :func:`scipy.optimize.least_squares` over the plant's own effect parameters (so the result
+is a plant model: :func:`save_model` writes it, the FMU takes the same parameter names). The
+error reported before and after is computed on the held-out part, with the weights of the
+training part, so that overfitting cannot look like success: the RMS of the weighted residuals
+*beyond what sensor noise explains* (per row, the residual variance minus the noise variance
+that :func:`~mrm_cosim.diagnosis.diagnose.noise_scale` sees, floored at 0). The total RMS,
+noise included, is reported beside it (``total_before``, ``total_after``).
+
+Friction effects re-fit the nominal Coulomb and viscous levels with them (a friction that
+varies with position or time also moves its mean level); the others fit their own parameters.
+Nonlinear shape parameters without a good local start (a harmonic number, a Stribeck speed, a
+hysteresis width) start from the best variant of the diagnosis grid.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from mrm_cosim.diagnosis.candidates import CANDIDATES, make_context
+from mrm_cosim.diagnosis.diagnose import DECIMATE, noise_scale
+from mrm_cosim.diagnosis.residuals import SMOOTH_WINDOW, estimate_signals, residuals, smooth
+from mrm_cosim.params import EFFECT_NAMES, ArmParams, Effects, ParameterError
+
+TRAIN_FRACTION = 0.7
+#: variance of pure sensor noise in each residual row over what :func:`noise_scale` sees
+#: (first differences miss the noise's slow part). Measured on nominal data, per row (link 1,
+#: link 2, motor 1, motor 2, current 1, current 2): synthetic seeds 1-3 gave 0.97-1.57,
+#: 1.89-2.14, 2.84-3.39, 2.51-2.94, 1.94-2.06, 1.85-2.10; the independent reference experiment
+#: 0.99, 2.00, 3.12, 2.87, 1.98, 1.91.
+NOISE_KAPPA = np.array([1.2, 2.0, 3.0, 2.8, 2.0, 2.0])
+
+
+@dataclass
+class Param:
+    name: str  # an Effects field or "m_p"
+    lo: float
+    hi: float
+    log: bool = False
+
+
+def _joint_params(stems: list[tuple[str, float, float, bool]]) -> list[Param]:
+    return [Param(f"{s}_{j}", lo, hi, log) for s, lo, hi, log in stems for j in (1, 2)]
+
+
+_FRICTION_LEVEL = [("fc_delta", -0.05, 0.05, False), ("b_delta", -0.05, 0.05, False)]
+FREE: dict[str, list[Param]] = {
+    "hysteresis": _joint_params([("hyst_tau", 0.0, 5.0, False), ("hyst_k", 10.0, 1e7, True)]),
+    "backlash": _joint_params([("backlash", 0.0, 5e-3, False)]),
+    "kinematic_error": _joint_params([("ke_A", 0.0, 1e-3, False), ("ke_phi", -10.0, 10.0, False)]),
+    "stiffness": _joint_params([("stiff_scale", 0.1, 10.0, True), ("stiff_c3", 0.0, 1e-4, False)]),
+    "cogging": _joint_params([("cog_A", 0.0, 0.05, False), ("cog_phi", -10.0, 10.0, False)]),
+    "stribeck": _joint_params([("strib_f", 0.0, 0.05, False), ("strib_v", 1e-4, 1.0, True)]
+                              + _FRICTION_LEVEL),
+    "coulomb_viscous": _joint_params(_FRICTION_LEVEL),
+    "position_friction": _joint_params([("pf_A", 0.0, 0.05, False), ("pf_k", 0.0, 20.0, False),
+                                        ("pf_phi", -10.0, 10.0, False)] + _FRICTION_LEVEL),
+    "friction_drift": _joint_params([("drift_a", -0.95, 5.0, False),
+                                     ("drift_tau", 0.1, 1e4, True)] + _FRICTION_LEVEL),
+    "payload": [Param("m_p", 0.0, 20.0)],
+    "inertia": _joint_params([("link_inertia_scale", 0.1, 10.0, True),
+                              ("motor_inertia_scale", 0.1, 10.0, True)]),
+    "torque_constant": _joint_params([("kt_scale", 0.2, 5.0, True)]),
+}
+
+
+class _Problem:
+    """Weighted, decimated residuals of a time slice of the file, for a parameter vector."""
+
+    def __init__(self, data, arm: ArmParams, effects: Effects, lo: int, hi: int,
+                 scale: np.ndarray | None = None) -> None:
+        part = {k: np.asarray(v)[lo:hi] for k, v in data.items()}
+        part["time"] = part["time"] - part["time"][0] + data["time"][lo]
+        self.sig = estimate_signals(part)
+        self.arm, self.effects = arm, effects
+        n = len(self.sig.t)
+        self.idx = np.arange(SMOOTH_WINDOW, n - SMOOTH_WINDOW, DECIMATE)
+        r0 = smooth(residuals(self.sig, arm, effects, smooth_window=None))[self.idx]
+        self.scale = noise_scale(r0 - r0.mean(axis=0)) if scale is None else scale
+
+    def vector(self, arm: ArmParams, effects: Effects) -> np.ndarray:
+        r = residuals(self.sig, arm, effects)[self.idx] / self.scale
+        r = r - r.mean(axis=0)  # offsets (sensor biases) are not what an effect explains
+        return r.ravel()
+
+    def error(self, arm: ArmParams, effects: Effects) -> float:
+        """RMS of the residuals beyond what sensor noise explains (see module doc)."""
+        r = self.vector(arm, effects).reshape(-1, 6)
+        var = np.mean(r * r, axis=0)
+        noise = NOISE_KAPPA * noise_scale(r) ** 2
+        return float(np.sqrt(np.mean(np.maximum(var - noise, 0.0))))
+
+    def total(self, arm: ArmParams, effects: Effects) -> float:
+        v = self.vector(arm, effects)
+        return float(np.sqrt(np.mean(v * v)))
+
+
+def _apply(arm: ArmParams, effects: Effects, params: list[Param], x: np.ndarray
+           ) -> tuple[ArmParams, Effects]:
+    arm_changes, eff_changes = {}, {}
+    for p, v in zip(params, x, strict=True):
+        val = float(math.exp(v) if p.log else v)
+        if p.name == "m_p":
+            arm_changes["m_p"] = val
+        else:
+            eff_changes[p.name] = val
+    return arm.replace(**arm_changes), effects.replace(**eff_changes)
+
+
+def _start_values(effect: str, ctx_problem: _Problem, effects: Effects, arm: ArmParams
+                  ) -> dict[str, float]:
+    """Starting values: the best diagnosis variant's shape and linear coefficients."""
+    from mrm_cosim.diagnosis.candidates import Context  # noqa: F401 - documentation
+
+    ctx = make_context(ctx_problem.sig, arm, effects)
+    idx, scale = ctx_problem.idx, ctx_problem.scale
+    y = (smooth(ctx.base_residual)[idx] / scale)
+    y = (y - y.mean(axis=0)).T.ravel()
+    best = None
+    for v in CANDIDATES[effect](ctx):
+        g = smooth(v.columns)[idx] / scale[None, :, None]
+        g = g - g.mean(axis=0)
+        g = g.transpose(1, 0, 2).reshape(-1, g.shape[2])
+        beta, *_ = np.linalg.lstsq(g, y, rcond=None)
+        rss = float(np.sum((y - g @ beta) ** 2))
+        if best is None or rss < best[0]:
+            best = (rss, v, beta)
+    _, v, beta = best
+    coef = dict(zip(v.names, beta, strict=True))
+    s: dict[str, float] = {}
+    for j in (1, 2):
+        if effect == "hysteresis":
+            tau_h = max(abs(coef.get(f"hyst_tau_{j}", 0.0)), 1e-3)
+            s[f"hyst_tau_{j}"] = tau_h
+            s[f"hyst_k_{j}"] = tau_h / v.shape["width"]
+        elif effect == "backlash":
+            s[f"backlash_{j}"] = max(coef.get(f"backlash_{j}", 0.0), 0.0) * v.shape["width"]
+        elif effect == "kinematic_error":
+            a, b = coef[f"ke_sin_{j}"], coef[f"ke_cos_{j}"]
+            s[f"ke_n_{j}"] = v.shape["n"]
+            s[f"ke_A_{j}"] = math.hypot(a, b)
+            s[f"ke_phi_{j}"] = math.atan2(b, a)
+        elif effect == "cogging":
+            a, b = coef[f"cog_sin_{j}"], coef[f"cog_cos_{j}"]
+            s[f"cog_n_{j}"] = v.shape["n"]
+            s[f"cog_A_{j}"] = math.hypot(a, b)
+            s[f"cog_phi_{j}"] = math.atan2(b, a)
+        elif effect == "stribeck":
+            s[f"strib_v_{j}"] = v.shape["v"]
+            s[f"strib_f_{j}"] = max(coef[f"strib_f_{j}"], 0.0)
+        elif effect == "stiffness":
+            lev = v.shape["level"]
+            s[f"stiff_scale_{j}"] = 1.0 + (lev - 1.0) * coef[f"stiff_level_{j}"]
+        elif effect == "coulomb_viscous":
+            s[f"fc_delta_{j}"] = coef[f"fc_delta_{j}"]
+            s[f"b_delta_{j}"] = coef[f"b_delta_{j}"]
+        elif effect == "inertia":
+            s[f"link_inertia_scale_{j}"] = 1.0 + coef[f"link_inertia_scale_{j}"]
+            s[f"motor_inertia_scale_{j}"] = 1.0 + coef[f"motor_inertia_scale_{j}"]
+        elif effect == "torque_constant":
+            s[f"kt_scale_{j}"] = 1.0 + coef[f"kt_torque_{j}"]
+    if effect == "payload":
+        s["m_p"] = arm.m_p + coef["m_p"]
+    return s
+
+
+def _grid_starts(effect: str) -> list[dict[str, float]]:
+    """Several starts for effects whose plant form is not linear in a shape parameter."""
+    if effect == "position_friction":
+        return [{f"pf_k_{j}": k for j in (1, 2)} | {f"pf_phi_{j}": ph for j in (1, 2)}
+                | {f"pf_A_{j}": 0.001 for j in (1, 2)}
+                for k in (1.0, 2.0, 4.0) for ph in (0.0, math.pi / 2, math.pi, -math.pi / 2)]
+    if effect == "friction_drift":
+        return [{f"drift_tau_{j}": tau for j in (1, 2)} | {f"drift_a_{j}": a for j in (1, 2)}
+                for tau in (5.0, 30.0, 200.0) for a in (-0.3, 0.3)]
+    return [{}]
+
+
+def fit_effects(data: dict[str, np.ndarray], effects_to_add: list[str],
+                arm: ArmParams | None = None, effects: Effects | None = None,
+                train_fraction: float = TRAIN_FRACTION, max_nfev: int = 60) -> dict:
+    """Fit ``effects_to_add`` on the training part; returns the JSON-ready result."""
+    for e in effects_to_add:
+        if e not in EFFECT_NAMES:
+            raise ParameterError(f"unknown effect {e!r}; known: {', '.join(EFFECT_NAMES)}")
+    arm = arm or ArmParams()
+    effects = effects or Effects()
+    n = len(data["time"])
+    cut = int(round(n * train_fraction))
+    train = _Problem(data, arm, effects, 0, cut)
+    test = _Problem(data, arm, effects, cut, n, scale=train.scale)
+    params: list[Param] = []
+    for e in effects_to_add:
+        for p in FREE[e]:
+            if p.name not in {q.name for q in params}:
+                params.append(p)
+    start = {}
+    for e in effects_to_add:
+        start.update(_start_values(e, train, effects, arm))
+    cur_arm, cur_eff = _apply(arm, effects.replace(**{k: v for k, v in start.items()
+                                                       if k != "m_p" and
+                                                       k not in {p.name for p in params}}),
+                              [], np.array([]))
+
+    def x_of(values: dict[str, float]) -> np.ndarray:
+        out = []
+        for p in params:
+            if p.name in values:
+                v = values[p.name]
+            elif p.name == "m_p":
+                v = cur_arm.m_p
+            else:
+                v = getattr(cur_eff, p.name)
+            v = min(max(v, p.lo), p.hi)
+            out.append(math.log(max(v, 1e-300)) if p.log else v)
+        return np.array(out)
+
+    lo = np.array([math.log(p.lo) if p.log else p.lo for p in params])
+    hi = np.array([math.log(p.hi) if p.log else p.hi for p in params])
+
+    def fun(x: np.ndarray) -> np.ndarray:
+        a, e = _apply(cur_arm, cur_eff, params, x)
+        return train.vector(a, e)
+
+    best = None
+    starts = [start]
+    for e in effects_to_add:
+        extra = _grid_starts(e)
+        if extra != [{}]:
+            starts = [s | g for s in starts for g in extra]
+    for s in starts:
+        x0 = np.clip(x_of(s), lo + 1e-12 * (hi - lo), hi - 1e-12 * (hi - lo))
+        nfev = max_nfev if len(starts) == 1 else 8
+        sol = least_squares(fun, x0, bounds=(lo, hi), x_scale="jac", max_nfev=nfev,
+                            diff_step=1e-4)
+        if best is None or sol.cost < best.cost:
+            best = sol
+    if len(starts) > 1:
+        best = least_squares(fun, best.x, bounds=(lo, hi), x_scale="jac", max_nfev=max_nfev,
+                             diff_step=1e-4)
+    new_arm, new_eff = _apply(cur_arm, cur_eff, params, best.x)
+    new_arm, new_eff = new_arm.validate(), new_eff.validate()
+    before, after = test.error(arm, effects), test.error(new_arm, new_eff)
+    fitted = {p.name: (new_arm.m_p if p.name == "m_p" else getattr(new_eff, p.name))
+              for p in params}
+    fixed = {k: v for k, v in start.items() if k not in fitted}
+    return {
+        "effects": list(effects_to_add),
+        "parameters": {**fixed, **fitted},
+        "error_before": before,
+        "error_after": after,
+        "reduction": 1.0 - after / before if before > 0 else 0.0,
+        "total_before": test.total(arm, effects),
+        "total_after": test.total(new_arm, new_eff),
+        "train_error_before": train.error(arm, effects),
+        "train_error_after": train.error(new_arm, new_eff),
+        "split": {"train_samples": cut, "test_samples": n - cut,
+                  "train_fraction": train_fraction},
+        "error_definition": "held-out RMS of the equation-error residuals (link, motor, "
+                            "current rows; each in units of its noise level) beyond the part "
+                            "that sensor noise explains",
+        "model": {"arm": {"m_p": new_arm.m_p},
+                  "effects": {f.name: getattr(new_eff, f.name) for f in fields(Effects)
+                              if getattr(new_eff, f.name) != getattr(Effects(), f.name)}},
+        "_arm": new_arm,
+        "_effects": new_eff,
+    }
+
+
+def improve(data: dict[str, np.ndarray], effects_to_add: list[str],
+            arm: ArmParams | None = None, effects: Effects | None = None) -> dict:
+    """Public API: :func:`fit_effects` without the private model objects."""
+    res = fit_effects(data, effects_to_add, arm, effects)
+    return {k: v for k, v in res.items() if not k.startswith("_")}
+
+
+def save_model(path: str | Path, arm: ArmParams, effects: Effects) -> Path:
+    """Write a model file (TOML): the arm fields and effect fields that differ from the
+    reference. ``compare``, ``diagnose``, ``improve`` (``--model``) and FMU parameters take it."""
+    path = Path(path)
+    ref_a, ref_e = ArmParams(), Effects()
+    lines = ["# mrm-cosim model: differences from the reference arm (MODEL.md)", "[arm]"]
+    lines += [f"{f.name} = {getattr(arm, f.name)!r}" for f in fields(ArmParams)
+              if getattr(arm, f.name) != getattr(ref_a, f.name)]
+    lines += ["", "[effects]"]
+    lines += [f"{f.name} = {getattr(effects, f.name)!r}" for f in fields(Effects)
+              if getattr(effects, f.name) != getattr(ref_e, f.name)]
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def load_model(path: str | Path) -> tuple[ArmParams, Effects]:
+    """Read a model file written by :func:`save_model`; bad entries raise ParameterError."""
+    try:
+        doc = tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ParameterError(f"model file {path}: {exc}") from None
+    unknown = set(doc) - {"arm", "effects"}
+    if unknown:
+        raise ParameterError(f"model file {path}: unknown section [{sorted(unknown)[0]}]")
+    arm_f = {f.name for f in fields(ArmParams)}
+    eff_f = {f.name for f in fields(Effects)}
+    a = doc.get("arm", {})
+    e = doc.get("effects", {})
+    for k in a:
+        if k not in arm_f:
+            raise ParameterError(f"model file {path}: unknown arm parameter {k}")
+    for k in e:
+        if k not in eff_f:
+            raise ParameterError(f"model file {path}: unknown effect parameter {k}")
+    return (ArmParams(**{k: float(v) for k, v in a.items()}).validate(),
+            Effects(**{k: float(v) for k, v in e.items()}).validate())

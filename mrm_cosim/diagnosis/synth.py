@@ -1,0 +1,164 @@
+"""Synthetic measurement files from the plant, with hidden effects (``mrm-cosim synth``).
+
+The arm tracks a sum of sinusoids on both joints under a motor-side PD controller with gravity
+feed-forward (as the reference experiment of ``../shared/data`` was made), so that the data hold
+velocity reversals, a range of positions and torques and many motor revolutions. The effects are
+set from one relative ``amplitude`` (1 = the medium level of :data:`MEDIUM`).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from mrm_cosim.params import EFFECT_NAMES, ArmParams, Effects, pack
+from mrm_cosim.plant.dynamics import link_terms
+from mrm_cosim.plant.stepper import PlantStepper
+
+#: effect name -> (field stem -> value at amplitude 1, per joint). Fields not listed keep their
+#: defaults. The level is chosen so that a medium effect moves the residuals several times above
+#: the sensor noise and a small one (amplitude 0.5) still does.
+MEDIUM: dict[str, dict[str, float]] = {
+    "hysteresis": {"hyst_tau": 0.25, "hyst_k": 3000.0},
+    "backlash": {"backlash": 1.0e-4},
+    "kinematic_error": {"ke_A": 8.0e-5, "ke_n": 1.0},
+    "stiffness": {"stiff_scale": -0.15},  # relative change
+    "cogging": {"cog_A": 0.002, "cog_n": 6.0},
+    "stribeck": {"strib_f": 0.003, "strib_v": 0.03},
+    "coulomb_viscous": {"fc_delta": 0.002, "b_delta": 0.002},
+    "position_friction": {"pf_A": 0.002, "pf_k": 2.0},
+    "friction_drift": {"drift_a": -0.35, "drift_tau": 15.0},
+    "payload": {"m_p": 0.25},
+    "inertia": {"link_inertia_scale": 0.35, "motor_inertia_scale": 0.3},  # relative changes
+    "torque_constant": {"kt_scale": -0.12},  # relative change
+}
+_SCALES = {"stiff_scale", "link_inertia_scale", "motor_inertia_scale", "kt_scale"}
+_AMPLITUDE_PARAMS = {"hyst_tau", "backlash", "ke_A", "stiff_scale", "cog_A", "strib_f",
+                     "fc_delta", "b_delta", "pf_A", "drift_a", "m_p", "link_inertia_scale",
+                     "motor_inertia_scale", "kt_scale"}
+
+
+def effect_values(effect: str, amplitude: float = 1.0) -> tuple[dict[str, float], float]:
+    """Effects fields (both joints) and payload mass for ``effect`` at ``amplitude``."""
+    if effect != "none" and effect not in EFFECT_NAMES:
+        raise ValueError(f"unknown effect {effect!r}; known: none, {', '.join(EFFECT_NAMES)}")
+    if not (math.isfinite(amplitude) and amplitude > 0):
+        raise ValueError(f"amplitude must be a positive number, got {amplitude!r}")
+    fields: dict[str, float] = {}
+    m_p = 0.0
+    if effect == "none":
+        return fields, m_p
+    for stem, v in MEDIUM[effect].items():
+        val = v * amplitude if stem in _AMPLITUDE_PARAMS else v
+        if stem in _SCALES:
+            val = 1.0 + val
+        if stem == "drift_a":
+            val = max(val, -0.9)
+        if stem == "m_p":
+            m_p = val
+            continue
+        for j in (1, 2):
+            fields[f"{stem}_{j}"] = val
+    return fields, m_p
+
+
+def trajectory(t: np.ndarray, seed: int) -> np.ndarray:
+    """Desired link angles (N x 2): sums of three sinusoids per joint, ramped in over 1 s."""
+    rng = np.random.default_rng(seed + 1000)
+    q = np.zeros((len(t), 2))
+    ramp = np.clip(t / 1.0, 0, 1) ** 2 * (3 - 2 * np.clip(t / 1.0, 0, 1))
+    for j, amp in enumerate((0.7, 0.8)):
+        freqs = rng.uniform(0.08, 0.6, 3)
+        phases = rng.uniform(0, 2 * np.pi, 3)
+        amps = amp * rng.dirichlet(np.ones(3))
+        for a, f, ph in zip(amps, freqs, phases, strict=True):
+            q[:, j] += a * (np.sin(2 * np.pi * f * t + ph) - np.sin(ph))
+        q[:, j] += (0.3 if j == 0 else -0.2) * np.sin(2 * np.pi * 0.013 * t)  # slow drift of
+        # the working point so that positions cover a range
+    return q * ramp[:, None]
+
+
+def synthesize(effects: list[str] | None = None, amplitude: float = 1.0, seed: int = 0,
+               duration: float = 60.0, arm: ArmParams | None = None,
+               extra: dict[str, float] | None = None) -> dict[str, np.ndarray]:
+    """Run the closed-loop experiment; returns the measurement columns plus the true signals."""
+    arm = (arm or ArmParams()).replace(seed=float(seed))
+    fields: dict[str, float] = {}
+    m_p = arm.m_p
+    for e in effects or []:
+        f, mp = effect_values(e, amplitude)
+        fields.update(f)
+        m_p = max(m_p, mp)
+    fields.update(extra or {})
+    arm = arm.replace(m_p=m_p).validate()
+    eff = Effects(**fields).validate()
+    st = PlantStepper(arm, eff, np.zeros(10))
+    n = int(round(duration / arm.h_s)) + 1
+    t = np.arange(n) * arm.h_s
+    qd = trajectory(t, seed)
+    nominal = pack(ArmParams())  # the controller knows only the nominal model
+    g = arm.gamma
+    kp, kd = 400.0, 12.0  # link-side PD on theta/gamma, Nm/rad and Nm s/rad
+    cols = {k: np.empty(n) for k in ("tau_cmd_1", "tau_cmd_2", "current_1", "current_2",
+                                      "theta_meas_1", "theta_meas_2", "q_meas_1", "q_meas_2",
+                                      "q_1", "q_2", "tau_f_1", "tau_f_2", "theta_1", "theta_2",
+                                      "tau_sensor_1", "tau_sensor_2")}
+    out = st.outputs()
+    th_prev = np.array([out["theta_meas_1"], out["theta_meas_2"]])
+    w_f = np.zeros(2)
+    alpha = math.exp(-2 * math.pi * 150.0 * arm.h_s)  # speed filter at 150 Hz
+    cur = np.zeros(2)
+    for k in range(n):
+        th = np.array([out["theta_meas_1"], out["theta_meas_2"]])
+        w_raw = (th - th_prev) / arm.h_s / g
+        w_f = alpha * w_f + (1 - alpha) * w_raw
+        th_prev = th
+        *_, g1, g2 = link_terms(qd[k, 1], 0.0, 0.0, qd[k, 0], nominal)
+        qd_dot = (qd[min(k + 1, n - 1)] - qd[max(k - 1, 0)]) / (2 * arm.h_s)
+        u = kp * (qd[k] - th / g) + kd * (qd_dot - w_f) + np.array([g1, g2])
+        tau = np.clip(u / g, -arm.tau_max, arm.tau_max)
+        for j in (0, 1):
+            i = j + 1
+            cols[f"tau_cmd_{i}"][k] = tau[j]
+            cols[f"theta_meas_{i}"][k] = out[f"theta_meas_{i}"]
+            cols[f"q_meas_{i}"][k] = out[f"q_meas_{i}"]
+            cols[f"q_{i}"][k] = out[f"q_{i}"]
+            cols[f"theta_{i}"][k] = out[f"theta_{i}"]
+            cols[f"tau_f_{i}"][k] = out[f"tau_f_{i}"]
+            cols[f"tau_sensor_{i}"][k] = out[f"tau_sensor_{i}"]
+        msg = st.advance(float(tau[0]), float(tau[1]), t[k], arm.h_s)
+        if msg is not None:
+            raise RuntimeError(msg)
+        out = st.outputs()
+        cur[:] = out["current_1"], out["current_2"]
+        cols["current_1"][k], cols["current_2"][k] = cur
+    data = {"time": t, "q_ref_1": qd[:, 0], "q_ref_2": qd[:, 1]}
+    data.update(cols)
+    return data
+
+
+MEASURED = ("time", "q_ref_1", "q_ref_2", "tau_cmd_1", "tau_cmd_2", "current_1", "current_2",
+            "theta_meas_1", "theta_meas_2", "q_meas_1", "q_meas_2")
+TRUE = ("q_1", "q_2", "theta_1", "theta_2", "tau_f_1", "tau_f_2")
+
+
+def write_measurements(path: str | Path, data: dict[str, np.ndarray],
+                       include_true: bool = False) -> Path:
+    """Write a measurement file (``.csv`` or ``.csv.gz``), atomically."""
+    import gzip
+
+    path = Path(path)
+    names = list(MEASURED) + (list(TRUE) if include_true else [])
+    arr = np.column_stack([data[c] for c in names])
+    lines = [",".join(names)]
+    lines += [",".join(repr(float(v)) for v in row) for row in arr]
+    text = "\n".join(lines) + "\n"
+    tmp = path.with_name(path.name + ".part")
+    if path.name.endswith(".gz"):
+        tmp.write_bytes(gzip.compress(text.encode(), compresslevel=6, mtime=0))
+    else:
+        tmp.write_text(text)
+    tmp.replace(path)
+    return path
