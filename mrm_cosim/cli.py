@@ -138,6 +138,121 @@ def cmd_export_ssp(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load_data_and_model(args: argparse.Namespace):
+    from mrm_cosim.measurements import MeasurementError, load_measurements
+    from mrm_cosim.params import ArmParams, Effects, ParameterError
+
+    try:
+        data = load_measurements(args.data)
+    except MeasurementError as exc:
+        raise UserError(str(exc)) from None
+    arm, eff = ArmParams(), Effects()
+    if getattr(args, "model", None):
+        from mrm_cosim.diagnosis.improve import load_model
+
+        try:
+            arm, eff = load_model(args.model)
+        except ParameterError as exc:
+            raise UserError(str(exc)) from None
+    h = float(data["time"][1] - data["time"][0])
+    if abs(h - arm.h_s) > 1e-9 * arm.h_s:
+        arm = arm.replace(h_s=h)
+    if len(data["time"]) < 2000:
+        raise UserError(f"{args.data}: {len(data['time'])} samples; the diagnosis needs at "
+                        "least 2 s of data (2000 samples at 1 kHz)")
+    return data, arm, eff
+
+
+def _write_json(path: str | None, obj: dict) -> None:
+    if not path:
+        return
+    import json
+
+    out = Path(path)
+    tmp = out.with_name(out.name + ".part")
+    tmp.write_text(json.dumps({k: v for k, v in obj.items() if not k.startswith("_")},
+                              indent=2, default=float) + "\n")
+    tmp.replace(out)
+    print(f"wrote {out}")
+
+
+def _report(args, data, arm, eff, **kw) -> None:
+    if not getattr(args, "report", None):
+        return
+    try:
+        from mrm_cosim.diagnosis.report import write_report
+    except ImportError:
+        print("note: the report module is not available in this version; no pictures written")
+        return
+    paths = write_report(data, args.report, arm=arm, effects=eff, **kw)
+    print(f"wrote {len(paths)} report files to {args.report}")
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    """Synthetic measurements with hidden effects."""
+    from mrm_cosim.diagnosis.synth import synthesize, write_measurements
+    from mrm_cosim.params import EFFECT_NAMES
+
+    effects = [e for e in args.effect if e != "none"]
+    for e in effects:
+        if e not in EFFECT_NAMES:
+            raise UserError(f"unknown effect {e!r}; known: none, {', '.join(EFFECT_NAMES)}")
+    if not (args.amplitude > 0 and args.amplitude < 1e3):
+        raise UserError(f"--amplitude must be in (0, 1000), got {args.amplitude}")
+    if not (1.0 <= args.duration <= 3600.0):
+        raise UserError(f"--duration must be within [1, 3600] s, got {args.duration}")
+    if not (args.output.endswith(".csv") or args.output.endswith(".csv.gz")):
+        raise UserError(f"-o {args.output}: the file name must end in .csv or .csv.gz")
+    data = synthesize(effects, amplitude=args.amplitude, seed=args.seed, duration=args.duration)
+    write_measurements(args.output, data, include_true=args.with_truth)
+    print(f"wrote {args.output}: {args.duration:g} s, hidden effects: "
+          f"{', '.join(effects) or 'none'} (amplitude {args.amplitude:g}, seed {args.seed})")
+    return 0
+
+
+def cmd_diagnose(args: argparse.Namespace) -> int:
+    """Rank the vocabulary's effects by evidence."""
+    from mrm_cosim.diagnosis.diagnose import diagnose
+
+    data, arm, eff = _load_data_and_model(args)
+    res = diagnose(data, arm, eff)
+    print(f"missing effects: {', '.join(res['missing_effects'])}")
+    print(f"{'effect':18s} {'score':>9s} {'explained':>9s}  note")
+    for c in res["candidates"]:
+        note = "missing" if c.get("missing") else (c.get("note") or "")
+        print(f"{c['effect']:18s} {c['score']:9.1f} {c['explained_fraction']:9.3f}  {note}")
+    _write_json(args.json, res)
+    _report(args, data, arm, eff, diagnosis=res)
+    return 0
+
+
+def cmd_improve(args: argparse.Namespace) -> int:
+    """Add effects, fit them on the first 70 %, report the held-out error."""
+    from mrm_cosim.diagnosis.improve import fit_effects, save_model
+    from mrm_cosim.params import EFFECT_NAMES, ParameterError
+
+    for e in args.add:
+        if e not in EFFECT_NAMES:
+            raise UserError(f"--add {e}: unknown effect; known: {', '.join(EFFECT_NAMES)}")
+    data, arm, eff = _load_data_and_model(args)
+    try:
+        res = fit_effects(data, list(dict.fromkeys(args.add)), arm, eff)
+    except ParameterError as exc:
+        raise UserError(str(exc)) from None
+    print(f"effects added: {', '.join(res['effects'])}")
+    for k, v in res["parameters"].items():
+        print(f"  {k} = {v:.6g}")
+    print(f"held-out error (last {1 - res['split']['train_fraction']:.0%}): "
+          f"{res['error_before']:.3f} -> {res['error_after']:.3f}  "
+          f"(reduction {res['reduction']:.1%})")
+    _write_json(args.json, res)
+    if args.save_model:
+        save_model(args.save_model, res["_arm"], res["_effects"])
+        print(f"wrote model {args.save_model} (use with --model, or as FMU parameters)")
+    _report(args, data, arm, eff, improvement=res)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mrm-cosim", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -174,6 +289,29 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--build", action="store_true",
                    help="build the project's FMUs the scenario needs if they are missing")
     e.set_defaults(func=cmd_export_ssp)
+    sy = sub.add_parser("synth", help="synthetic measurements with hidden effects")
+    sy.add_argument("--effect", action="append", default=[],
+                    help="hidden effect (repeat for several; 'none' for none)")
+    sy.add_argument("--amplitude", type=float, default=1.0,
+                    help="relative level: 0.5 small, 1 medium (default), 2 large")
+    sy.add_argument("--seed", type=int, default=0, help="noise and trajectory seed")
+    sy.add_argument("--duration", type=float, default=60.0, help="seconds (default 60)")
+    sy.add_argument("--with-truth", action="store_true",
+                    help="also write the true q_i, theta_i, tau_f_i columns")
+    sy.add_argument("-o", "--output", required=True, help="file to write (.csv or .csv.gz)")
+    sy.set_defaults(func=cmd_synth)
+    for name, func, hlp in (("diagnose", cmd_diagnose, "rank the candidate missing effects"),
+                            ("improve", cmd_improve, "add effects, fit them, show the error fall")):
+        d = sub.add_parser(name, help=hlp)
+        d.add_argument("data", help="measurement file (.csv or .csv.gz, MEASUREMENTS.md)")
+        d.add_argument("--model", default=None, help="model file from improve --save-model")
+        d.add_argument("--json", default=None, help="write the result as JSON to this file")
+        d.add_argument("--report", default=None, help="write pictures to this folder")
+        if name == "improve":
+            d.add_argument("--add", action="append", required=True, metavar="EFFECT",
+                           help="effect to add (repeat for several)")
+            d.add_argument("--save-model", default=None, help="write the improved model here")
+        d.set_defaults(func=func)
     return ap
 
 
