@@ -106,10 +106,28 @@ def _tau_int(r: np.ndarray, max_lag: int = 200) -> float:
     return tau
 
 
-def _stack_cols(g: np.ndarray, idx: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """N x 6 x m unsmoothed columns -> (6 n) x m stacked, smoothed, decimated, weighted."""
-    gs = smooth(g)[idx] / scale[None, :, None]
-    return gs.transpose(1, 0, 2).reshape(-1, g.shape[2])
+def _stack_cols(g: np.ndarray, smoother, scale: np.ndarray) -> np.ndarray:
+    """N x 6 x m unsmoothed columns -> (6 n) x m stacked, smoothed, decimated, weighted.
+
+    ``smoother`` is the sparse matrix of the residual smoothing evaluated at the decimated
+    samples only (they stay a window away from the ends, where it equals :func:`smooth`): a
+    full-length filter of every column took 13 of 49 s of a profiled diagnosis.
+    """
+    n_all, c, m = g.shape
+    gs = (smoother @ g.reshape(n_all, c * m)).reshape(-1, c, m) / scale[None, :, None]
+    return gs.transpose(1, 0, 2).reshape(-1, m)
+
+
+def _smoother(n_all: int, idx: np.ndarray):
+    from scipy.signal import savgol_coeffs
+    from scipy.sparse import csr_matrix
+
+    coef = savgol_coeffs(SMOOTH_WINDOW, 2)  # symmetric, so correlation = convolution
+    half = SMOOTH_WINDOW // 2
+    rows = np.repeat(np.arange(len(idx)), SMOOTH_WINDOW)
+    cols = (idx[:, None] + np.arange(-half, half + 1)[None, :]).ravel()
+    vals = np.tile(coef, len(idx))
+    return csr_matrix((vals, (rows, cols)), shape=(len(idx), n_all))
 
 
 def prepare(data: dict[str, np.ndarray], arm: ArmParams | None = None,
@@ -136,16 +154,27 @@ def prepare(data: dict[str, np.ndarray], arm: ArmParams | None = None,
     tau = np.array([_tau_int(yw[:, c]) for c in range(6)])
     n_eff = float(np.sum(n / tau))
     variants = {}
+    sm = _smoother(n_all, idx)
     for name in candidates or list(CANDIDATES):
-        variants[name] = [(v, _stack_cols(v.columns, idx, scale)) for v in CANDIDATES[name](ctx)]
+        variants[name] = [(v, _stack_cols(v.columns, sm, scale)) for v in CANDIDATES[name](ctx)]
     return Prepared(y=y, base=base, variants=variants, n_eff=n_eff, n=6 * n, scale=scale,
                     tau_int=tau, h=sig.h)
 
 
 def _rss(y: np.ndarray, x: np.ndarray) -> tuple[float, np.ndarray]:
-    beta, *_ = np.linalg.lstsq(x, y, rcond=None)
-    e = y - x @ beta
-    return float(e @ e), beta
+    """Least squares through the normal equations of unit-norm columns (a tall SVD per test
+    took 18 of 49 s of a profiled diagnosis)."""
+    norm = np.sqrt(np.einsum("ij,ij->j", x, x))
+    norm[norm == 0] = 1.0
+    xn = x / norm
+    a = xn.T @ xn
+    b = xn.T @ y
+    try:
+        beta = np.linalg.solve(a + 1e-12 * np.eye(len(a)), b)
+    except np.linalg.LinAlgError:
+        beta = np.linalg.lstsq(a, b, rcond=None)[0]
+    e = y - xn @ beta
+    return float(e @ e), beta / norm
 
 
 def _test(pr: Prepared, x0: np.ndarray, cols: np.ndarray, n_tests: int):

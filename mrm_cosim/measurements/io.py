@@ -1,8 +1,23 @@
 """Strict reader of measurement files (MEASUREMENTS.md "File format").
 
-A file is refused, with one line naming the column and the (1-based, header = row 1) row, when
-it lacks a required column, holds a non-numeric, NaN or infinite value, has a time column that
-is not strictly increasing, or an irregular sample period.
+A file is plain CSV or gzip-compressed CSV (``.csv.gz``), UTF-8 (a byte-order mark is accepted),
+comma separated, with one header row; LF, CRLF and CR line endings, quoted fields (as the
+:mod:`csv` module reads them) and empty lines at the end of the file are accepted.
+
+A file is refused with :class:`MeasurementError` when it lacks a required column, holds a
+non-numeric, empty, NaN or infinite value (``1e400`` overflows to infinity) in a column the tools
+use, has a time column that does not start at 0, is not strictly increasing or has an irregular
+sample period, or is not well-formed (duplicated or empty header names, a line with too many or
+too few fields, an empty line between data lines, bytes that are not UTF-8 text).
+
+Every message is one line and names the file, the **line** and, where one applies, the column.
+Line numbers are 1-based physical lines of the (decompressed) file as a text editor shows them:
+the header is line 1, so the first sample is line 2 (a record whose quoted field spans several
+lines is named by the line it starts on). Offending values are quoted with ``repr`` and cut to
+a few dozen characters, so no byte of the file can break a message over lines.
+
+Values of columns the tools do not use are not checked (only the field count of their rows is);
+:func:`extra_columns` lists them so a tool can say it ignores them.
 """
 
 from __future__ import annotations
@@ -11,6 +26,8 @@ import csv
 import gzip
 import io
 import math
+import re
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -20,98 +37,246 @@ REQUIRED: tuple[str, ...] = (
     "theta_meas_1", "theta_meas_2", "q_meas_1", "q_meas_2",
 )
 OPTIONAL: tuple[str, ...] = ("tau_sensor_1", "tau_sensor_2")
-#: relative tolerance on the sample period (the file's time is printed with ~10 digits)
+#: relative tolerance on the sample period: every ``time[k+1] - time[k]`` must be within
+#: ``PERIOD_RTOL`` of the file's mean period (files print time with ~10 significant digits)
 PERIOD_RTOL = 1e-6
+
+#: a decimal number, ASCII only (``float`` alone would also take ``1_0``, Unicode digits, nan)
+_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+#: characters outside a number's alphabet (plus the blanks ``float`` strips), for the fast path
+_NOT_NUMBER_CHARS = re.compile(r"[^0-9eE+\-. \t]")
+_SHOW_MAX = 40
 
 
 class MeasurementError(ValueError):
     """A measurement file that breaks a rule of MEASUREMENTS.md (one-line message)."""
 
+    def __init__(self, message: str) -> None:
+        # a safety net: every value is repr'd where it is put into a message, but no message
+        # may ever span lines whatever the file holds
+        if not message.isprintable():
+            message = "".join(c if c.isprintable() else repr(c)[1:-1] for c in message)
+        super().__init__(message)
 
-def _open_text(path: Path) -> str:
+
+def _show(s: str) -> str:
+    """A value of the file for a message: repr'd (one line) and cut when long."""
+    if len(s) > _SHOW_MAX:
+        return f"{s[:_SHOW_MAX]!r}... ({len(s)} characters)"
+    return repr(s)
+
+
+def _name(path: Path) -> str:
+    s = str(path)
+    return s if s.isprintable() else repr(s)
+
+
+def _read_text(path: Path) -> str:
+    p = _name(path)
     try:
         raw = path.read_bytes()
     except OSError as exc:
-        raise MeasurementError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    if path.name.endswith(".gz"):
+        raise MeasurementError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    if raw[:2] == b"\x1f\x8b":
         try:
             raw = gzip.decompress(raw)
-        except (OSError, EOFError) as exc:
-            raise MeasurementError(f"{path}: not a valid gzip file ({exc})") from None
+        except (OSError, EOFError, zlib.error) as exc:
+            raise MeasurementError(f"{p}: not a valid gzip file ({exc})") from None
+    elif path.name.lower().endswith(".gz"):
+        raise MeasurementError(f"{p}: the name ends in .gz but the file is not gzip-compressed")
     try:
-        return raw.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        raise MeasurementError(f"{path}: not UTF-8 text") from None
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        hint = " (UTF-16? save the file as UTF-8)" if raw[:2] in (b"\xff\xfe", b"\xfe\xff") else ""
+        raise MeasurementError(f"{p}: line {line}: not UTF-8 text (byte 0x{raw[exc.start]:02x} "
+                               f"at offset {exc.start}){hint}") from None
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    return text
+
+
+def _blank(rec: list[str]) -> bool:
+    return not any(f.strip() for f in rec)
+
+
+def _header(text: str, path: Path) -> list[str]:
+    """The checked header (line 1), names stripped of surrounding blanks."""
+    p = _name(path)
+    if not text.strip():
+        raise MeasurementError(f"{p}: empty file, expected a header row starting with time")
+    reader = csv.reader(io.StringIO(text))
+    try:
+        rec = next(reader)
+    except csv.Error as exc:
+        raise MeasurementError(f"{p}: line 1 (header): not valid CSV ({exc})") from None
+    if _blank(rec):
+        raise MeasurementError(f"{p}: line 1 is empty, expected the header row (time,...)")
+    header = [h.strip() for h in rec]
+    missing = [c for c in REQUIRED if c not in header]
+    if missing:
+        msg = (f"{p}: line 1 (header): missing required column{'s' if len(missing) > 1 else ''} "
+               + ", ".join(missing))
+        seps = [s for s in (";", "\t", "|") if s in rec[0]]
+        if len(rec) == 1 and seps:
+            msg += (f"; the header is a single field holding {seps[0]!r}: the file may not be "
+                    "comma-separated (it must be)")
+        elif len(rec) == 1:
+            msg += "; the header is a single field: the file may not be comma-separated"
+        else:
+            folded = {h.lower(): h for h in header}
+            near = [folded[c] for c in missing if c in folded]
+            if near:
+                msg += f" (found {_show(near[0])}: names are case-sensitive)"
+        raise MeasurementError(msg)
+    if header[0] != "time":
+        raise MeasurementError(f"{p}: line 1 (header): the first column must be time, found "
+                               f"{_show(header[0])}")
+    seen: set[str] = set()
+    for i, h in enumerate(header):
+        if not h:
+            raise MeasurementError(f"{p}: line 1 (header): column {i + 1} has no name")
+        if h in seen:
+            raise MeasurementError(f"{p}: line 1 (header): column {_show(h)} appears twice "
+                                   f"(again as column {i + 1})")
+        seen.add(h)
+    return header
+
+
+def _number(field: str, column: str, line: int, p: str) -> float:
+    s = field.strip(" \t")
+    where = f"{p}: line {line}, column {column}"
+    if _NUMBER.fullmatch(s):
+        v = float(s)
+        if not math.isfinite(v):
+            raise MeasurementError(f"{where}: {_show(field)} is not a finite number (it "
+                                   "overflows to infinity)")
+        return v
+    if s.lower().lstrip("+-") in ("nan", "inf", "infinity"):
+        raise MeasurementError(f"{where}: {_show(field)}: NaN or infinite values are refused")
+    if not s:
+        raise MeasurementError(f"{where}: empty value")
+    raise MeasurementError(f"{where}: non-numeric value {_show(field)}")
+
+
+def _fast(text: str, ncol: int, keep: list[int]) -> list[np.ndarray] | None:
+    """The kept columns if every rule of the cells holds, else None (then :func:`_scan` tells
+    what is wrong and where). Accepts exactly what :func:`_scan` accepts, only faster."""
+    try:
+        rows = list(csv.reader(io.StringIO(text)))
+    except csv.Error:
+        return None
+    body = rows[1:]
+    while body and _blank(body[-1]):
+        body.pop()
+    if len(body) < 2 or any(len(r) != ncol for r in body):
+        return None
+    out = []
+    for i in keep:
+        col = [r[i] for r in body]
+        # with only these characters, float() takes exactly the _NUMBER grammar (plus blanks)
+        if _NOT_NUMBER_CHARS.search("".join(col)):
+            return None
+        try:
+            arr = np.fromiter(map(float, col), dtype=float, count=len(col))
+        except ValueError:
+            return None
+        if not np.isfinite(arr).all():
+            return None
+        out.append(arr)
+    return out
+
+
+def _scan(text: str, header: list[str], keep: list[int], p: str) -> tuple[list[np.ndarray],
+                                                                          list[int]]:
+    """Row by row, with line numbers: the kept columns and the line of each sample; raises
+    :class:`MeasurementError` at the first broken rule (in file order)."""
+    ncol = len(header)
+    cols: list[list[float]] = [[] for _ in keep]
+    lines: list[int] = []
+    reader = csv.reader(io.StringIO(text))
+    prev = 0
+    blank_at = None
+    try:
+        for k, rec in enumerate(reader):
+            start, prev = prev + 1, reader.line_num
+            if k == 0:
+                continue
+            if _blank(rec):
+                if blank_at is None:
+                    blank_at = start
+                continue
+            if blank_at is not None:
+                raise MeasurementError(f"{p}: line {blank_at} is empty; empty lines are allowed "
+                                       "only at the end of the file")
+            if len(rec) != ncol:
+                n = len(rec)
+                detail = (f"column {_show(header[n])} and after are missing" if n < ncol else
+                          f"{n - ncol} extra after the last column {_show(header[-1])}")
+                span = (f"; a quoted field runs over lines {start}-{prev} (unbalanced quote?)"
+                        if prev > start else "")
+                raise MeasurementError(f"{p}: line {start}: {n} field{'s' if n != 1 else ''} "
+                                       f"where the header has {ncol} ({detail}){span}")
+            for j, i in enumerate(keep):
+                cols[j].append(_number(rec[i], header[i], start, p))
+            lines.append(start)
+    except csv.Error as exc:
+        line = max(prev + 1, reader.line_num)
+        raise MeasurementError(f"{p}: line {line}: not valid CSV ({exc})") from None
+    if len(lines) < 2:
+        where = "nothing follows the header (line 1)" if not lines else \
+            f"line {lines[0]} is the only one"
+        raise MeasurementError(f"{p}: column time: at least 2 data rows are needed to define the "
+                               f"sample period; {where}")
+    return [np.array(c, dtype=float) for c in cols], lines
+
+
+def _time_problem(t: np.ndarray) -> tuple[int, str] | None:
+    """(index of the offending sample, message) or None when time is fine."""
+    dt = np.diff(t)
+    bad = np.flatnonzero(~(dt > 0))
+    if bad.size:
+        k = int(bad[0]) + 1
+        return k, (f"{float(t[k])!r} is not after the previous sample's {float(t[k - 1])!r}: "
+                   "time must be strictly increasing")
+    h = (t[-1] - t[0]) / (len(t) - 1)
+    if abs(t[0]) > PERIOD_RTOL * h:
+        return 0, f"time must start at 0, starts at {float(t[0])!r}"
+    tol = PERIOD_RTOL * h + 16 * np.finfo(float).eps * max(abs(t[0]), abs(t[-1]))
+    irregular = np.flatnonzero(np.abs(dt - h) > tol)
+    if irregular.size:
+        k = int(irregular[0]) + 1
+        return k, (f"irregular sample period: {dt[k - 1]:.10g} s since the previous sample, the "
+                   f"file's mean period is {h:.10g} s (relative tolerance {PERIOD_RTOL:g})")
+    return None
 
 
 def load_measurements(path: str | Path) -> dict[str, np.ndarray]:
     """Read and validate a measurement file; returns column name -> float array.
 
-    Columns beyond the required and optional ones are kept as read (if numeric) and listed
-    under the key ``"_ignored"`` is not added: callers use :func:`extra_columns`.
+    The dict holds the required columns and those optional ones the file has, in file order;
+    other columns are not returned (see :func:`extra_columns`). Raises
+    :class:`MeasurementError` (one line naming the line, header = line 1, and the column) when
+    the file breaks a rule of MEASUREMENTS.md; never any other exception for what the file holds.
     """
     path = Path(path)
-    text = _open_text(path)
-    reader = csv.reader(io.StringIO(text))
-    try:
-        header = next(reader)
-    except StopIteration:
-        raise MeasurementError(f"{path}: empty file, expected a header row") from None
-    header = [h.strip() for h in header]
-    missing = [c for c in REQUIRED if c not in header]
-    if missing:
-        raise MeasurementError(f"{path}: missing required column {missing[0]}"
-                               + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
-    if header[0] != "time":
-        raise MeasurementError(f"{path}: the first column must be time, found {header[0]!r}")
-    dup = {h for h in header if header.count(h) > 1}
-    if dup:
-        raise MeasurementError(f"{path}: column {sorted(dup)[0]} appears twice in the header")
+    p = _name(path)
+    text = _read_text(path)
+    header = _header(text, path)
     keep = [i for i, h in enumerate(header) if h in REQUIRED or h in OPTIONAL]
-    rows: list[list[float]] = []
-    for r, line in enumerate(reader, start=2):
-        if not line or all(not c.strip() for c in line):
-            continue
-        if len(line) != len(header):
-            raise MeasurementError(f"{path}: row {r} has {len(line)} fields, the header has "
-                                   f"{len(header)}")
-        vals = []
-        for i in keep:
-            s = line[i].strip()
-            try:
-                v = float(s)
-            except ValueError:
-                raise MeasurementError(f"{path}: column {header[i]}, row {r}: non-numeric "
-                                       f"value {s!r}") from None
-            if not math.isfinite(v):
-                raise MeasurementError(f"{path}: column {header[i]}, row {r}: {s} is not a "
-                                       "finite number")
-            vals.append(v)
-        rows.append(vals)
-    if len(rows) < 2:
-        raise MeasurementError(f"{path}: needs at least 2 data rows, found {len(rows)}")
-    data = np.array(rows, dtype=float)
-    out = {header[i]: data[:, k] for k, i in enumerate(keep)}
-    t = out["time"]
-    dt = np.diff(t)
-    bad = np.flatnonzero(dt <= 0)
-    if bad.size:
-        raise MeasurementError(f"{path}: column time, row {bad[0] + 3}: not strictly increasing "
-                               f"({t[bad[0] + 1]!r} after {t[bad[0]]!r})")
-    h = (t[-1] - t[0]) / (len(t) - 1)
-    irregular = np.flatnonzero(np.abs(dt - h) > PERIOD_RTOL * h + 1e-12)
-    if irregular.size:
-        k = irregular[0]
-        raise MeasurementError(f"{path}: column time, row {k + 3}: irregular sample period "
-                               f"{dt[k]!r} s (the file's mean is {h!r} s)")
-    if abs(t[0]) > PERIOD_RTOL * h:
-        raise MeasurementError(f"{path}: column time, row 2: the file must start at 0, "
-                               f"starts at {t[0]!r}")
-    return out
+    cols = _fast(text, len(header), keep)
+    if cols is None or _time_problem(cols[0]) is not None:
+        cols, lines = _scan(text, header, keep, p)
+        problem = _time_problem(cols[0])
+        if problem is not None:
+            k, msg = problem
+            raise MeasurementError(f"{p}: line {lines[k]}, column time: {msg}")
+    return {header[i]: c for i, c in zip(keep, cols, strict=True)}
 
 
 def extra_columns(path: str | Path) -> list[str]:
-    """Header names a tool does not use (to say so)."""
-    text = _open_text(Path(path))
-    header = next(csv.reader(io.StringIO(text)))
-    return [h.strip() for h in header if h.strip() not in REQUIRED + OPTIONAL]
+    """Header names a tool does not use (to say so); raises :class:`MeasurementError` when the
+    file cannot be read or its header breaks a rule."""
+    path = Path(path)
+    header = _header(_read_text(path), path)
+    return [h for h in header if h not in REQUIRED + OPTIONAL]
