@@ -39,13 +39,9 @@ def cmd_build(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """Drive the plant from rest with a file's tau_cmd columns and compare with its encoders."""
-    from mrm_cosim.measurements import MeasurementError, load_measurements
     from mrm_cosim.plant import simulate_open_loop
 
-    try:
-        data = load_measurements(args.data)
-    except MeasurementError as exc:
-        raise UserError(str(exc)) from None
+    data = _load_file(args.data)
     h = float(data["time"][1] - data["time"][0])
     n = len(data["time"]) if args.stop_time is None else int(round(args.stop_time / h)) + 1
     if n < 2:
@@ -138,14 +134,26 @@ def cmd_export_ssp(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_data_and_model(args: argparse.Namespace):
+def _load_file(path: str) -> dict:
+    """Strictly load a measurement file; say which of its columns the tools do not use."""
     from mrm_cosim.measurements import MeasurementError, load_measurements
-    from mrm_cosim.params import ArmParams, Effects, ParameterError
+    from mrm_cosim.measurements.io import extra_columns
 
     try:
-        data = load_measurements(args.data)
+        data = load_measurements(path)
+        extra = extra_columns(path)
     except MeasurementError as exc:
         raise UserError(str(exc)) from None
+    if extra:
+        shown = ", ".join(extra[:8]) + (f" and {len(extra) - 8} more" if len(extra) > 8 else "")
+        print(f"note: ignoring columns not used by the model: {shown}")
+    return data
+
+
+def _load_data_and_model(args: argparse.Namespace):
+    from mrm_cosim.params import ArmParams, Effects, ParameterError
+
+    data = _load_file(args.data)
     arm, eff = ArmParams(), Effects()
     if getattr(args, "model", None):
         from mrm_cosim.diagnosis.improve import load_model
