@@ -261,6 +261,22 @@ def cmd_improve(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_figures(args: argparse.Namespace) -> int:
+    """The paper's Figs. 1-8 from a recorded results.csv."""
+    from mrm_cosim.results.figures import load_results_csv, paper_figures
+
+    src = Path(args.results)
+    if not src.is_file():
+        raise UserError(f"{src}: no such results file")
+    try:
+        res = load_results_csv(src)
+        paths = paper_figures(res, args.out)
+    except ValueError as exc:
+        raise UserError(f"{src}: {exc}") from None
+    print(f"wrote {len(paths)} figures to {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mrm-cosim", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -297,6 +313,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--build", action="store_true",
                    help="build the project's FMUs the scenario needs if they are missing")
     e.set_defaults(func=cmd_export_ssp)
+    fg = sub.add_parser("figures", help="the paper's Figs. 1-8 from a results.csv")
+    fg.add_argument("results", help="results.csv written by mrm-cosim run (paper scenario)")
+    fg.add_argument("--out", default="out/figures", help="output folder (default out/figures)")
+    fg.set_defaults(func=cmd_figures)
     sy = sub.add_parser("synth", help="synthetic measurements with hidden effects")
     sy.add_argument("--effect", action="append", default=[],
                     help="hidden effect (repeat for several; 'none' for none)")
