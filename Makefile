@@ -14,17 +14,26 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-demo: setup  ## build the FMUs, then drive the plant with the reference experiment
+demo: setup  ## build the FMUs, run the paper's experiment, then find a hidden effect and fix it
 	$(VENV)/bin/mrm-cosim build --out build/fmus
-	$(VENV)/bin/mrm-cosim replay ../shared/data/reference_nominal.csv.gz --stop-time 2 --out out/replay
+	$(VENV)/bin/mrm-cosim run scenarios/paper_2dof.toml --out out/paper_2dof
+	$(VENV)/bin/mrm-cosim figures out/paper_2dof/results.csv --out out/paper_2dof/figures
+	$(VENV)/bin/mrm-cosim synth --effect stribeck --seed 1 -o out/stribeck.csv.gz
+	$(VENV)/bin/mrm-cosim diagnose out/stribeck.csv.gz --json out/diagnosis.json --report out/report
+	$(VENV)/bin/mrm-cosim improve out/stribeck.csv.gz --add stribeck --save-model out/model.toml --json out/improve.json --report out/report
 
 test: setup  ## lint and the test suite (what CI runs)
 	$(VENV)/bin/ruff check mrm_cosim fmus tests benchmarks
 	$(PY) -m pytest -q
 
-bench: setup  ## speed and accuracy figures (not part of the tests)
+bench: setup  ## speed and accuracy figures (not part of the tests; about 30 minutes)
 	$(PY) benchmarks/plant_speed.py
 	$(PY) benchmarks/convergence.py
+	$(PY) benchmarks/estimator_accuracy.py --closed-loop 80
+	$(PY) benchmarks/tracking.py
+	$(PY) benchmarks/paper_experiment.py --out out/bench_figures
+	$(PY) benchmarks/cosim_speed.py
+	$(PY) benchmarks/diagnosis_table.py --improve
 
 clean:
 	rm -rf build out .pytest_cache
