@@ -177,6 +177,7 @@ def _write_json(path: str | None, obj: dict) -> None:
     import json
 
     out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".part")
     tmp.write_text(json.dumps({k: v for k, v in obj.items() if not k.startswith("_")},
                               indent=2, default=float) + "\n")

@@ -150,6 +150,7 @@ def write_measurements(path: str | Path, data: dict[str, np.ndarray],
     import gzip
 
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     names = list(MEASURED) + (list(TRUE) if include_true else [])
     arr = np.column_stack([data[c] for c in names])
     lines = [",".join(names)]
