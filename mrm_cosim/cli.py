@@ -219,6 +219,19 @@ def cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    """How well the model fits, per signal, and where it fails."""
+    from mrm_cosim.diagnosis.compare import compare, summary_lines
+
+    data, arm, eff = _load_data_and_model(args)
+    res = compare(data, arm, eff)
+    for line in summary_lines(res):
+        print(line)
+    _write_json(args.json, res)
+    _report(args, data, arm, eff, compare_result=res)
+    return 0
+
+
 def cmd_diagnose(args: argparse.Namespace) -> int:
     """Rank the vocabulary's effects by evidence."""
     from mrm_cosim.diagnosis.diagnose import diagnose
@@ -329,7 +342,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also write the true q_i, theta_i, tau_f_i columns")
     sy.add_argument("-o", "--output", required=True, help="file to write (.csv or .csv.gz)")
     sy.set_defaults(func=cmd_synth)
-    for name, func, hlp in (("diagnose", cmd_diagnose, "rank the candidate missing effects"),
+    for name, func, hlp in (("compare", cmd_compare, "fit of the model to a file, and where it "
+                             "fails"),
+                            ("diagnose", cmd_diagnose, "rank the candidate missing effects"),
                             ("improve", cmd_improve, "add effects, fit them, show the error fall")):
         d = sub.add_parser(name, help=hlp)
         d.add_argument("data", help="measurement file (.csv or .csv.gz, MEASUREMENTS.md)")
