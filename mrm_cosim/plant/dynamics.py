@@ -188,19 +188,21 @@ def sample_step(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: fl
 
     The only stiff term is the friction's ``tanh(w / eps_w)`` near zero motor speed (a pole of
     ``(f_c + f_s) / (eps_w gamma I_m)``, 7500 1/s here). When both motors stay clear of it for
-    the whole sample -- ``|w| > 2 |w_dot| h + 25 eps_w`` at its start, where ``sech^2`` is below
-    1e-21 -- the arm is smooth and ``n_coarse`` sub-steps suffice; otherwise ``n_sub`` are taken
-    (``benchmarks/convergence.py`` measures both). ``n_coarse = 0`` always takes ``n_sub``.
+    the whole sample -- ``|w| > 1.5 |w_dot| h + 10 eps_w`` at its start, where ``sech^2`` is
+    below 1e-8 -- the arm is smooth and ``n_coarse`` sub-steps suffice; otherwise ``n_sub`` are
+    taken (``benchmarks/convergence.py`` measures both: worst 50 ms error 1.0e-7 rad either way;
+    a margin of ``2 |w_dot| h + 25 eps_w`` gave the same error with 30 % instead of 26 % fine
+    samples on the speed benchmark's torque). ``n_coarse = 0`` always takes ``n_sub``.
     """
     k1 = np.empty(N_STATE)
     rhs(t, x, tau_m, p, k1, hint)
     n = n_sub
     if 0 < n_coarse < n_sub:
         gamma = p[K.P_gamma]
-        margin = 25.0 * p[K.P_eps_w]
+        margin = 10.0 * p[K.P_eps_w]
         smooth = True
         for j in range(2):
-            if abs(x[6 + j]) <= 2.0 * abs(k1[6 + j]) * h + margin * gamma:
+            if abs(x[6 + j]) <= 1.5 * abs(k1[6 + j]) * h + margin * gamma:
                 smooth = False
         if smooth:
             n = n_coarse
