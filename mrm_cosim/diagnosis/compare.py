@@ -36,7 +36,6 @@ import numpy as np
 from scipy import stats
 
 from mrm_cosim.diagnosis.diagnose import DECIMATE, noise_scale
-from mrm_cosim.diagnosis.improve import NOISE_KAPPA
 from mrm_cosim.diagnosis.residuals import (
     CHANNELS,
     SG_WINDOW,
@@ -48,6 +47,13 @@ from mrm_cosim.diagnosis.residuals import (
 )
 from mrm_cosim.params import ArmParams, Effects, pack
 from mrm_cosim.plant.dynamics import N_COARSE, N_SUB, simulate, transmission
+
+#: variance of pure sensor noise in each residual row over what ``noise_scale`` sees (first
+#: differences miss the noise's slow part). Measured on nominal data, per row (link 1, link 2,
+#: motor 1, motor 2, current 1, current 2): synthetic seeds 1-3 gave 0.97-1.57, 1.89-2.14,
+#: 2.84-3.39, 2.51-2.94, 1.94-2.06, 1.85-2.10; the independent reference experiment 0.99, 2.00,
+#: 3.12, 2.87, 1.98, 1.91.
+NOISE_KAPPA = np.array([1.2, 2.0, 3.0, 2.8, 2.0, 2.0])
 
 #: length of one re-anchored prediction window (s)
 WINDOW = 0.1

@@ -3,9 +3,10 @@
 Method (see ``candidates.py`` for the regressors, ``residuals.py`` for the residuals):
 
 1. Residuals of the model and every candidate's columns are smoothed by the same zero-phase
-   filter, trimmed at the ends and decimated; each channel is divided by its noise level
-   (:func:`noise_scale`), so the link, motor and current rows are measured in units of what
-   their sensors explain.
+   filter, trimmed at the ends and decimated; each channel is divided by the level that sensor
+   noise alone gives it (:func:`~mrm_cosim.diagnosis.residuals.noise_level`, simulated through
+   the same pipeline), so the link, motor and current rows are measured in units of what their
+   sensors explain.
 2. Forward selection: in each round every candidate not yet chosen is fitted (by linear least
    squares, best variant of its grid) together with the base (one constant per channel) and the
    effects chosen so far; the one with the largest test statistic enters if it passes; after each
@@ -29,6 +30,7 @@ from mrm_cosim.diagnosis.residuals import (
     CHANNELS,
     SMOOTH_WINDOW,
     estimate_signals,
+    noise_level,
     smooth,
 )
 from mrm_cosim.params import ArmParams, Effects
@@ -144,7 +146,7 @@ def prepare(data: dict[str, np.ndarray], arm: ArmParams | None = None,
         idx = idx[_away_from_reversals(sig, arm, idx)]
     rd = r[idx]
     rd = rd - rd.mean(axis=0)
-    scale = noise_scale(rd)
+    scale = noise_level(data, arm, effects, idx)
     yw = rd / scale
     n = len(idx)
     y = yw.T.ravel()

@@ -5,9 +5,9 @@ with :func:`scipy.optimize.least_squares` over the plant's own effect parameters
 is a plant model: :func:`save_model` writes it, the FMU takes the same parameter names). The
 error reported before and after is computed on the held-out part, with the weights of the
 training part, so that overfitting cannot look like success: the RMS of the weighted residuals
-*beyond what sensor noise explains* (per row, the residual variance minus the noise variance
-that :func:`~mrm_cosim.diagnosis.diagnose.noise_scale` sees, floored at 0). The total RMS,
-noise included, is reported beside it (``total_before``, ``total_after``).
+*beyond what sensor noise explains* (per row, the residual variance minus the variance that
+sensor noise alone gives, :func:`~mrm_cosim.diagnosis.residuals.noise_level`, floored at 0).
+The total RMS, noise included, is reported beside it (``total_before``, ``total_after``).
 
 Friction effects re-fit the nominal Coulomb and viscous levels with them (a friction that
 varies with position or time also moves its mean level); the others fit their own parameters.
@@ -26,17 +26,17 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from mrm_cosim.diagnosis.candidates import CANDIDATES, make_context
-from mrm_cosim.diagnosis.diagnose import DECIMATE, noise_scale
-from mrm_cosim.diagnosis.residuals import SMOOTH_WINDOW, estimate_signals, residuals, smooth
+from mrm_cosim.diagnosis.diagnose import DECIMATE
+from mrm_cosim.diagnosis.residuals import (
+    SMOOTH_WINDOW,
+    estimate_signals,
+    noise_level,
+    residuals,
+    smooth,
+)
 from mrm_cosim.params import EFFECT_NAMES, ArmParams, Effects, ParameterError
 
 TRAIN_FRACTION = 0.7
-#: variance of pure sensor noise in each residual row over what :func:`noise_scale` sees
-#: (first differences miss the noise's slow part). Measured on nominal data, per row (link 1,
-#: link 2, motor 1, motor 2, current 1, current 2): synthetic seeds 1-3 gave 0.97-1.57,
-#: 1.89-2.14, 2.84-3.39, 2.51-2.94, 1.94-2.06, 1.85-2.10; the independent reference experiment
-#: 0.99, 2.00, 3.12, 2.87, 1.98, 1.91.
-NOISE_KAPPA = np.array([1.2, 2.0, 3.0, 2.8, 2.0, 2.0])
 
 
 @dataclass
@@ -82,9 +82,10 @@ class _Problem:
         self.sig = estimate_signals(part)
         self.arm, self.effects = arm, effects
         n = len(self.sig.t)
+        # all samples, reversals included: the low-speed effects (Stribeck) live there
         self.idx = np.arange(SMOOTH_WINDOW, n - SMOOTH_WINDOW, DECIMATE)
-        r0 = smooth(residuals(self.sig, arm, effects, smooth_window=None))[self.idx]
-        self.scale = noise_scale(r0 - r0.mean(axis=0)) if scale is None else scale
+        self.noise = noise_level(part, arm, effects, self.idx)
+        self.scale = self.noise if scale is None else scale
 
     def vector(self, arm: ArmParams, effects: Effects) -> np.ndarray:
         r = residuals(self.sig, arm, effects)[self.idx] / self.scale
@@ -95,7 +96,7 @@ class _Problem:
         """RMS of the residuals beyond what sensor noise explains (see module doc)."""
         r = self.vector(arm, effects).reshape(-1, 6)
         var = np.mean(r * r, axis=0)
-        noise = NOISE_KAPPA * noise_scale(r) ** 2
+        noise = (self.noise / self.scale) ** 2
         return float(np.sqrt(np.mean(np.maximum(var - noise, 0.0))))
 
     def total(self, arm: ArmParams, effects: Effects) -> float:

@@ -240,8 +240,7 @@ def _improved_model(improvement: dict, arm: ArmParams, effects: Effects
 
 def _fig_improvement(data: dict, arm: ArmParams, effects: Effects, improvement: dict,
                      out: Path) -> Path | None:
-    from mrm_cosim.diagnosis.diagnose import noise_scale
-    from mrm_cosim.diagnosis.improve import NOISE_KAPPA, TRAIN_FRACTION, _Problem
+    from mrm_cosim.diagnosis.improve import TRAIN_FRACTION, _Problem
 
     plt = _plt()
     new = _improved_model(improvement, arm, effects)
@@ -257,7 +256,8 @@ def _fig_improvement(data: dict, arm: ArmParams, effects: Effects, improvement: 
         def per_channel(a, e):
             r = test.vector(a, e).reshape(-1, 6)
             var = np.mean(r * r, axis=0)
-            return np.sqrt(np.maximum(var - NOISE_KAPPA * noise_scale(r) ** 2, 0.0)), r
+            noise = (test.noise / test.scale) ** 2
+            return np.sqrt(np.maximum(var - noise, 0.0)), r
 
         eb, rb = per_channel(arm, effects)
         ea, ra = per_channel(*new)
@@ -269,7 +269,7 @@ def _fig_improvement(data: dict, arm: ArmParams, effects: Effects, improvement: 
         tt = test.sig.t[test.idx]
         for c in range(6):
             off = 0.0
-            sb = float(np.sqrt(NOISE_KAPPA[c])) * 6
+            sb = 6.0
             ax2.plot(tt, rb[:, c] / sb + 2 * (5 - c) + off, color="tab:blue", lw=0.6,
                      label="before" if c == 0 else None)
             ax2.plot(tt, ra[:, c] / sb + 2 * (5 - c) + off, color="tab:orange", lw=0.6,

@@ -153,3 +153,40 @@ def model_torque(sig: Signals, arm: ArmParams, effects: Effects | None = None) -
     x = sig.x.copy()
     x[:, 8:10] = _dahl_states(x, p, sig.h)
     return np.array([[transmission(xk, p, j, 0.0)[0] for j in range(2)] for xk in x])
+
+
+def noise_level(data: dict[str, np.ndarray], arm: ArmParams, effects: Effects | None = None,
+                idx: np.ndarray | None = None, seed: int = 0) -> np.ndarray:
+    """Per-channel standard deviation of the residuals that sensor noise alone causes.
+
+    The smoothed encoder signals are quantized again (with a random offset of their own, so
+    that the pattern is a new one) and a current with the sensor's noise is drawn; the
+    difference between the residuals of these pseudo-measurements and of their noise-free
+    originals is a sample of pure sensor noise through the whole residual pipeline. Unlike a
+    scale taken from the residuals themselves, it does not grow with a missing effect (a
+    periodic one, cogging or kinematic error, varies as fast as the noise does).
+    """
+    rng = np.random.default_rng(seed)
+    sig = estimate_signals(data)
+    clean = dict(data)
+    noisy = dict(data)
+    steps = {"theta_meas": 2 * np.pi / arm.N_m, "q_meas": 2 * np.pi / arm.N_l}
+    for j in (1, 2):
+        for stem, col in (("q_meas", j - 1), ("theta_meas", j + 1)):
+            x = sig.x[:, col]
+            d = steps[stem]
+            clean[f"{stem}_{j}"] = x
+            off = rng.uniform(-0.5, 0.5) * d
+            noisy[f"{stem}_{j}"] = d * np.round((x + off) / d) - off
+        tc = np.clip(np.asarray(data[f"tau_cmd_{j}"], float), -arm.tau_max, arm.tau_max)
+        clean[f"current_{j}"] = tc / arm.K_t
+        n = rng.standard_normal(len(tc)) * arm.sigma_i
+        noisy[f"current_{j}"] = arm.lsb_i * np.round((tc / arm.K_t + n) / arm.lsb_i)
+    r_clean = residuals(estimate_signals(clean), arm, effects)
+    r_noisy = residuals(estimate_signals(noisy), arm, effects)
+    dr = r_noisy - r_clean
+    if idx is not None:
+        dr = dr[idx]
+    s = dr.std(axis=0)
+    s[s == 0] = 1.0
+    return s
