@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from fmu_helpers import assert_bad_parameter_reported
 
 from mrm_cosim.controller import (
     FEEDBACK_MOTOR,
@@ -201,22 +202,6 @@ def test_trajectory_fmu_equals_core(fmu_dir):
     fmu.freeInstance()
 
 
-BAD_PARAM_SCRIPT = """
-import json, sys, fmpy
-logs = []
-def logger(env, instance, status, category, message):
-    logs.append(message.decode())
-try:
-    fmpy.simulate_fmu(sys.argv[1], stop_time=0.01, step_size=1e-3,
-                      start_values={sys.argv[2]: float(sys.argv[3])}, logger=logger,
-                      debug_logging=True)
-    print(json.dumps({"raised": None, "logs": logs}), flush=True)
-except Exception as e:
-    print(json.dumps({"raised": str(e), "status": getattr(e, "status", None), "logs": logs}),
-          flush=True)
-"""
-
-
 @pytest.mark.parametrize(
     ("fmu", "name", "value"),
     [
@@ -226,19 +211,4 @@ except Exception as e:
     ],
 )
 def test_fmu_bad_param_gives_error_naming_it(fmu_dir, fmu, name, value):
-    """Run in a subprocess (an FMU error can abort some hosts), as tests/test_plant_fmu.py."""
-    import json
-    import subprocess
-    import sys
-
-    r = subprocess.run(
-        [sys.executable, "-c", BAD_PARAM_SCRIPT, str(fmu_dir / f"{fmu}.fmu"), name, value],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    lines = [x for x in r.stdout.splitlines() if x.startswith("{")]
-    assert lines, r.stdout + r.stderr
-    got = json.loads(lines[-1])
-    assert got["raised"] and got["status"] >= 3, got
-    assert any(f"parameter {name}" in m for m in got["logs"]), got["logs"]
+    assert_bad_parameter_reported(str(fmu_dir / f"{fmu}.fmu"), name, value)

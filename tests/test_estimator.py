@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import gzip
-import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from fmu_helpers import assert_bad_parameter_reported
 
 from mrm_cosim.estimator import (
     EstimatorParams,
@@ -301,35 +299,6 @@ def test_fmu_equals_in_process_estimator(est_fmu, ref, method):
     s.freeInstance()
 
 
-BAD_PARAM_SCRIPT = """
-import json, sys, fmpy
-logs = []
-def logger(env, instance, status, category, message):
-    logs.append(message.decode())
-name, value = sys.argv[2], sys.argv[3]
-value = int(value) if name in ("method", "robust", "ke_adapt") else float(value)
-try:
-    fmpy.simulate_fmu(sys.argv[1], stop_time=0.01, step_size=1e-3,
-                      start_values={name: value}, logger=logger, debug_logging=True)
-    print(json.dumps({"raised": None, "logs": logs}), flush=True)
-except Exception as e:
-    print(json.dumps({"raised": str(e), "status": getattr(e, "status", None), "logs": logs}),
-          flush=True)
-"""
-
-
 @pytest.mark.parametrize(("name", "value"), [("method", "9"), ("V", "0.0"), ("W", "nan")])
 def test_fmu_bad_parameter_gives_error_status_naming_it(est_fmu, name, value):
-    # each failing FMU in its own interpreter (see tests/test_plant_fmu.py::_run_isolated)
-    r = subprocess.run(
-        [sys.executable, "-c", BAD_PARAM_SCRIPT, est_fmu, name, value],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    lines = [x for x in r.stdout.splitlines() if x.startswith("{")]
-    assert lines, r.stdout + r.stderr
-    got = json.loads(lines[-1])
-    assert got["raised"] and "fmi2DoStep failed" in got["raised"]
-    assert got["status"] >= 3
-    assert any(f"parameter {name}" in m for m in got["logs"]), got["logs"]
+    assert_bad_parameter_reported(est_fmu, name, value)

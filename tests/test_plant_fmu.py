@@ -1,14 +1,12 @@
 """The MRMPlant FMU: validation, equality with the in-process core, errors, other hosts."""
 
-import json
-import subprocess
-import sys
 
 import fmpy
 import numpy as np
 import pytest
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
+from fmu_helpers import assert_bad_parameter_reported, run_isolated
 
 from mrm_cosim.plant.stepper import PlantStepper
 from mrm_cosim.ports import PLANT_OUTPUTS
@@ -101,44 +99,10 @@ def test_simulate_fmu_with_measurement_columns_as_input(plant_fmu, reference):
     assert np.abs(r["q_1"] - d["q_1"][: len(r)]).max() < 1e-5
 
 
-def _run_isolated(script: str, *args: str) -> dict:
-    """Run ``script`` in a fresh interpreter and return the JSON it prints last.
-
-    A pythonfmu FMU that failed fatally leaves its host unstable: measured here, the pytest
-    process hosting these failures died with SIGSEGV while garbage-collecting, later in the
-    session, in 5 runs of 6; with each failure in its own process, 0 of 6. libcosim also gets its
-    own process (it aborts its host on some FMU errors).
-    """
-    r = subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True,
-                       timeout=120)
-    lines = [x for x in r.stdout.splitlines() if x.startswith("{")]
-    assert lines, r.stdout + r.stderr
-    return json.loads(lines[-1])
-
-
-BAD_PARAM_SCRIPT = """
-import json, sys, fmpy
-logs = []
-def logger(env, instance, status, category, message):
-    logs.append(message.decode())
-try:
-    fmpy.simulate_fmu(sys.argv[1], stop_time=0.01, step_size=1e-3,
-                      start_values={sys.argv[2]: float(sys.argv[3])}, logger=logger,
-                      debug_logging=True)
-    print(json.dumps({"raised": None, "logs": logs}), flush=True)
-except Exception as e:
-    print(json.dumps({"raised": str(e), "status": getattr(e, "status", None), "logs": logs}),
-          flush=True)
-"""
-
-
 @pytest.mark.parametrize(("name", "value"), [("k_f0", "-5.0"), ("gamma", "0.0"),
                                              ("b", "nan")])
 def test_bad_parameter_gives_error_status_naming_it(plant_fmu, name, value):
-    got = _run_isolated(BAD_PARAM_SCRIPT, plant_fmu, name, value)
-    assert got["raised"] and "fmi2DoStep failed" in got["raised"]
-    assert got["status"] >= 3  # fmi2Error or fmi2Fatal
-    assert any(f"parameter {name}" in m for m in got["logs"]), got["logs"]
+    assert_bad_parameter_reported(plant_fmu, name, value)
 
 
 DIVERGE_SCRIPT = """
@@ -169,7 +133,7 @@ print(json.dumps({"err": err, "last": last, "finite": all(map(math.isfinite, las
 
 
 def test_diverging_step_is_an_error_not_nan(plant_fmu):
-    got = _run_isolated(DIVERGE_SCRIPT, plant_fmu)
+    got = run_isolated(DIVERGE_SCRIPT, plant_fmu)
     assert got["err"] and "fmi2DoStep failed" in got["err"]
     assert got["finite"]
 
@@ -198,7 +162,7 @@ gc.collect()
 def test_loads_and_steps_in_libcosim(plant_fmu):
     """libcosim (a native FMI host) runs the FMU in its own process, as a user would."""
     pytest.importorskip("libcosimpy")
-    got = _run_isolated(LIBCOSIM_SCRIPT, plant_fmu)
+    got = run_isolated(LIBCOSIM_SCRIPT, plant_fmu)
     assert got["ok"]
     core = PlantStepper.from_values({})
     for k in range(100):
