@@ -26,6 +26,31 @@ def torque(n: int) -> np.ndarray:
                             0.01 * np.sin(2 * np.pi * 0.7 * t)])
 
 
+def _slave_loop(fmu: str, tau: np.ndarray, n: int) -> float:
+    """What a lean master does per step: two inputs, one doStep, four outputs."""
+    from fmpy.fmi2 import FMU2Slave
+
+    md = fmpy.read_model_description(fmu)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    s = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(fmu),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
+    s.instantiate()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    ins = [vr["tau_cmd_1"], vr["tau_cmd_2"]]
+    outs = [vr["q_1"], vr["q_2"], vr["tau_f_1"], vr["tau_f_2"]]
+    t0 = time.perf_counter()
+    for k in range(n):
+        s.setReal(ins, [tau[k, 0], tau[k, 1]])
+        s.doStep(k * 1e-3, 1e-3)
+        s.getReal(outs)
+    wall = time.perf_counter() - t0
+    s.terminate()
+    s.freeInstance()
+    return wall
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=80.0)
@@ -55,6 +80,7 @@ def main() -> None:
             fmpy.simulate_fmu(fmu, stop_time=s, step_size=1e-3, output_interval=1e-3, input=inp,
                               output=outputs)
             rows.append((label, time.perf_counter() - t0))
+        rows.append(("FMU under fmpy FMU2Slave: set 2, doStep, get 4", _slave_loop(fmu, tau, n)))
     print(f"plant speed, {s:g} s simulated at h_s = 1 ms, RK4 with {N_SUB} sub-steps")
     print(f"{'what':52s} {'wall s':>8s} {'x real time':>12s} {'us/step':>8s}")
     for label, wall in rows:
