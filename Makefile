@@ -18,9 +18,9 @@ demo: setup  ## build the FMUs, run the paper's experiment, then find a hidden e
 	$(VENV)/bin/mrm-cosim build --out build/fmus
 	$(VENV)/bin/mrm-cosim run scenarios/paper_2dof.toml --out out/paper_2dof
 	$(VENV)/bin/mrm-cosim figures out/paper_2dof/results.csv --out out/paper_2dof/figures
-	$(VENV)/bin/mrm-cosim synth --effect stribeck --seed 1 -o out/stribeck.csv.gz
-	$(VENV)/bin/mrm-cosim diagnose out/stribeck.csv.gz --json out/diagnosis.json --report out/report
-	$(VENV)/bin/mrm-cosim improve out/stribeck.csv.gz --add stribeck --save-model out/model.toml --json out/improve.json --report out/report
+	$(VENV)/bin/mrm-cosim synth --effect position_friction --seed 1 -o out/position_friction.csv.gz
+	$(VENV)/bin/mrm-cosim diagnose out/position_friction.csv.gz --json out/diagnosis.json --report out/report
+	$(VENV)/bin/mrm-cosim improve out/position_friction.csv.gz --add position_friction --save-model out/model.toml --json out/improve.json --report out/report
 
 test: setup  ## lint and the test suite (what CI runs)
 	$(VENV)/bin/ruff check mrm_cosim fmus tests benchmarks
