@@ -65,7 +65,7 @@ class PlantStepper:
         self.hint = np.zeros(2)
         self.tau_f = np.array([transmission(self.x, self.p, j, 0.0)[0] for j in range(2)])
         self.sensors = Sensors(arm)
-        self._noise = np.empty((0, 2))
+        self._noise: list[list[float]] = []
         self._k = 0
         self.current = [0.0, 0.0]
         self._dm = 2.0 * math.pi / arm.N_m
@@ -127,12 +127,13 @@ class PlantStepper:
         self._k += n
         while self._k > len(self._noise):
             self._k -= len(self._noise)
-            self._noise = self.sensors.rng.standard_normal((_NOISE_BLOCK, 2))
+            # plain floats: numpy scalars made the per-step arithmetic several us slower
+            self._noise = self.sensors.rng.standard_normal((_NOISE_BLOCK, 2)).tolist()
 
     def _amps(self, c: float, j: int) -> float:
         c = min(max(c, -self._tmax), self._tmax)
         lsb = self._lsb
-        return lsb * round((c / self._kt + self._noise[self._k - 1, j] * self._sig) / lsb)
+        return lsb * round((c / self._kt + self._noise[self._k - 1][j] * self._sig) / lsb)
 
     def _refresh(self) -> None:
         x0, x1, x2, x3, x4, x5, *_ = self.x.tolist()
