@@ -28,22 +28,29 @@ class ParameterError(ValueError):
     """An impossible parameter value: the message names the field, the value and the range."""
 
 
-def _check(name: str, value: float, lo: float, hi: float, lo_open: bool, hi_open: bool) -> None:
-    v = float(value)
+def _check(name: str, value: float, lo: float, hi: float, lo_open: bool, hi_open: bool,
+           integer: bool = False) -> None:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"parameter {name} = {value!r} is not a number") from None
     ok = math.isfinite(v) or (math.isinf(hi) and v == hi and not hi_open)
     ok = ok and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+    if integer and ok:
+        ok = v == int(v)
     if not ok:
         lb = "(" if lo_open else "["
         rb = ")" if hi_open else "]"
-        raise ParameterError(
-            f"parameter {name} = {value!r} is outside its allowed range {lb}{lo:g}, {hi:g}{rb}"
-        )
+        kind = " (an integer)" if integer else ""
+        raise ParameterError(f"parameter {name} = {value!r} is outside its allowed range"
+                             f"{kind} {lb}{lo:g}, {hi:g}{rb}")
 
 
-def _validate_fields(obj: Any) -> None:
+def _validate_fields(obj: Any, integers: frozenset[str] | set[str] = frozenset()) -> None:
+    """Check every field of a dataclass against the ``range`` in its metadata (see ``_p``)."""
     for f in fields(obj):
         lo, hi, lo_open, hi_open = f.metadata.get("range", (-math.inf, math.inf, True, True))
-        _check(f.name, getattr(obj, f.name), lo, hi, lo_open, hi_open)
+        _check(f.name, getattr(obj, f.name), lo, hi, lo_open, hi_open, f.name in integers)
 
 
 def _p(default: float, unit: str, desc: str, lo: float = -math.inf, hi: float = math.inf,

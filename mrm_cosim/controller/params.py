@@ -15,7 +15,7 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from mrm_cosim.params import ArmParams, ParameterError, _p
+from mrm_cosim.params import ArmParams, ParameterError, _p, _validate_fields
 
 #: control law: the paper's decentralized robust law (41) / a PD baseline on the fed-back angle
 KIND_ROBUST, KIND_PD = 0, 1
@@ -122,27 +122,7 @@ class ControllerParams:
 
         Returns ``self`` so that ``ControllerParams(...).validate()`` chains.
         """
-        for f in fields(self):
-            lo, hi, lo_open, hi_open = f.metadata["range"]
-            v = getattr(self, f.name)
-            try:
-                x = float(v)
-            except (TypeError, ValueError):
-                raise ParameterError(f"parameter {f.name} = {v!r} is not a number") from None
-            ok = (
-                math.isfinite(x)
-                and (x > lo if lo_open else x >= lo)
-                and (x < hi if hi_open else x <= hi)
-            )
-            if f.name in _INT_FIELDS and ok:
-                ok = x == int(x)
-            if not ok:
-                lb, rb = ("(" if lo_open else "["), (")" if hi_open else "]")
-                kind = " (an integer)" if f.name in _INT_FIELDS else ""
-                raise ParameterError(
-                    f"parameter {f.name} = {v!r} is outside its allowed range"
-                    f"{kind} {lb}{lo:g}, {hi:g}{rb}"
-                )
+        _validate_fields(self, _INT_FIELDS)
         for bad in ("f_tau_lp", "f_v", "f_a"):
             if getattr(self, bad) < 0.5 / self.h:
                 continue
