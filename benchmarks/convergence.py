@@ -28,7 +28,8 @@ def main() -> None:
     print(f"{len(starts)} windows of 50 ms; worst |error| against the reference's true signals")
     print("n_sub sub-steps per sample; n_coarse where no motor nears zero speed (0: never)")
     print(f"{'n_sub':>5s} {'n_coarse':>8s} {'q rad':>10s} {'tau_f Nm':>10s} {'us/sample':>10s}")
-    for ns, nc in ((4, 0), (5, 0), (8, 0), (10, 0), (20, 0), (10, 4), (10, 3), (10, 2)):
+    for ns, nc in ((4, 0), (5, 0), (8, 0), (10, 0), (20, 0), (10, 4), (10, 3), (10, 2), (8, 3),
+                   (8, 2), (6, 2), (5, 2)):
         wq = wt = 0.0
         simulate_open_loop(tau[:5], n_sub=ns, n_coarse=nc)
         t0 = time.perf_counter()

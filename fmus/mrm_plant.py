@@ -9,7 +9,7 @@ the last sample, and the true signals.
 
 from pythonfmu import Fmi2Slave
 
-from mrm_cosim.fmi.slave import declare, report_error
+from mrm_cosim.fmi.slave import declare, fast_set_real, report_error
 from mrm_cosim.plant.stepper import OUTPUT_NAMES, PlantStepper
 
 
@@ -17,14 +17,18 @@ class MRMPlant(Fmi2Slave):
     author = "mrm-cosim"
     description = "2-DOF modular robot manipulator with harmonic-drive joints (MODEL.md)"
 
+    set_real = fast_set_real
+
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._mrm_error = None
         self._core = None
         self._out = [0.0] * len(OUTPUT_NAMES)
-        getters = {name: (lambda i=i: self._out[i]) for i, name in enumerate(OUTPUT_NAMES)}
+        getters = {name: (lambda i=i: float(self._out[i])) for i, name in enumerate(OUTPUT_NAMES)}
         self._params = [p.name for p in PlantStepper.ports() if p.causality == "parameter"]
         declare(self, PlantStepper.ports(), getters)
+        slot = {name: i for i, name in enumerate(OUTPUT_NAMES)}
+        self._out_index = {vr: slot[v.name] for vr, v in self.vars.items() if v.name in slot}
 
     def exit_initialization_mode(self):
         try:
@@ -33,6 +37,15 @@ class MRMPlant(Fmi2Slave):
             report_error(self, str(exc))
             return
         self._out = self._core.out
+
+    def get_real(self, vrs):
+        # the outputs come from the core's array in one conversion; parameters via pythonfmu
+        idx = self._out_index
+        try:
+            o = self._out.tolist() if self._core is not None else self._out
+            return [o[idx[vr]] for vr in vrs]
+        except KeyError:
+            return super().get_real(vrs)
 
     def do_step(self, current_time, step_size):
         if self._mrm_error is not None:

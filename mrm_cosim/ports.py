@@ -46,7 +46,7 @@ PLANT_INT_PARAMS: list[Port] = [
     Port("n_sub", "parameter", "1", "RK4 sub-steps per sample period h_s", "Integer", 10),
     Port("n_coarse", "parameter", "1",
          "RK4 sub-steps in samples where no motor nears zero speed (0: always n_sub)",
-         "Integer", 4),
+         "Integer", 3),
 ]
 
 # Torque estimator (one instance per joint; parameters from mrm_cosim.estimator.EstimatorParams)

@@ -76,6 +76,26 @@ def dphi_eff(tau: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w
 
 
 @nb.njit(cache=True, fastmath=FAST)
+def _phi_dphi_eff(tau: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float,
+                  scale: float, c3: float) -> tuple[float, float]:
+    """:func:`phi_eff` and :func:`dphi_eff` at ``tau >= 0`` in one pass (one ``expm1`` serves
+    both wave-generator terms; the Newton loop of :func:`phi_inv` spends most of the plant's
+    right-hand side here)."""
+    ctau = c_f * tau
+    if tau <= 3.0 / c_f:
+        pf = math.atan(ctau) / (c_f * k_f0)
+        dpf = 1.0 / (k_f0 * (1.0 + ctau * ctau))
+    else:
+        pf = _ATAN3 / (c_f * k_f0) + (tau - 3.0 / c_f) / (10.0 * k_f0)
+        dpf = 1.0 / (10.0 * k_f0)
+    em1 = math.expm1(-c_w * tau / gamma)
+    ph = pf - em1 / (c_w * k_w0 * gamma)
+    dph = dpf + (1.0 + em1) / (k_w0 * gamma * gamma)
+    t2 = tau * tau
+    return ph / scale + c3 * t2 * tau, dph / scale + 3.0 * c3 * t2
+
+
+@nb.njit(cache=True, fastmath=FAST)
 def _phi_f_inv(y: float, k_f0: float, c_f: float) -> float:
     """Exact inverse of :func:`phi_f` for ``y >= 0``."""
     a = _ATAN3 / (c_f * k_f0)
@@ -85,9 +105,11 @@ def _phi_f_inv(y: float, k_f0: float, c_f: float) -> float:
 
 
 @nb.njit(cache=True, fastmath=FAST)
-def phi_inv(dtheta: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float,
-            scale: float = 1.0, c3: float = 0.0, guess: float = 0.0) -> float:
-    """Transmitted torque for a link-side torsion: solve ``phi_eff(tau) = dtheta``.
+def phi_inv_d(dtheta: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float,
+              scale: float = 1.0, c3: float = 0.0, guess: float = 0.0) -> tuple[float, float]:
+    """Transmitted torque for a link-side torsion, solving ``phi_eff(tau) = dtheta``, and the
+    compliance ``phi_eff'`` at the last iterate (rad/Nm; the plant extrapolates its next start
+    with it, see ``dynamics.rhs``).
 
     Safeguarded Newton on ``|dtheta|`` (``phi`` is odd) inside a bracket that always holds the
     root (``phi_eff(tau) >= (tau - tau_L) / (10 k_f0 scale)`` gives its upper end); a step that
@@ -100,7 +122,7 @@ def phi_inv(dtheta: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c
     """
     y = abs(dtheta)
     if y == 0.0:
-        return 0.0
+        return 0.0, _phi_dphi_eff(0.0, gamma, k_f0, c_f, k_w0, c_w, scale, c3)[1]
     lo = 0.0
     hi = 3.0 / c_f + 10.0 * k_f0 * scale * y
     ys = y * scale
@@ -111,22 +133,32 @@ def phi_inv(dtheta: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c
         x = _phi_f_inv(max(ys - phi_w(x / gamma, k_w0, c_w) / gamma, 0.0), k_f0, c_f)
     if x > hi:
         x = hi
+    df = 1.0
     for _ in range(200):
-        r = phi_eff(x, gamma, k_f0, c_f, k_w0, c_w, scale, c3) - y
+        f, df = _phi_dphi_eff(x, gamma, k_f0, c_f, k_w0, c_w, scale, c3)
+        r = f - y
         if r == 0.0:
             break
         if r > 0.0:
             hi = x
         else:
             lo = x
-        xn = x - r / dphi_eff(x, gamma, k_f0, c_f, k_w0, c_w, scale, c3)
+        xn = x - r / df
         if abs(xn - x) <= 1e-7 * abs(x) and lo <= xn <= hi:
             x = xn
             break
         if not (lo < xn < hi):
             xn = 0.5 * (lo + hi)
         x = xn
-    return x if dtheta > 0 else -x
+    return (x if dtheta > 0 else -x), df
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def phi_inv(dtheta: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float,
+            scale: float = 1.0, c3: float = 0.0, guess: float = 0.0) -> float:
+    """Transmitted torque for a link-side torsion: solve ``phi_eff(tau) = dtheta`` (see
+    :func:`phi_inv_d`)."""
+    return phi_inv_d(dtheta, gamma, k_f0, c_f, k_w0, c_w, scale, c3, guess)[0]
 
 
 @nb.njit(cache=True, fastmath=FAST)

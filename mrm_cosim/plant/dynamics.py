@@ -23,14 +23,16 @@ import numpy as np
 
 from mrm_cosim.plant import _index as K
 from mrm_cosim.plant._jit import FAST
-from mrm_cosim.plant.compliance import phi_inv
+from mrm_cosim.plant.compliance import phi_inv_d
 from mrm_cosim.plant.effects import dahl_rate, dead_zone, friction_total
 
 N_STATE = 10
+#: floats of the compliance warm start carried between right-hand-side calls (see :func:`rhs`)
+N_HINT = 6
 #: RK4 sub-steps per sample period (0.1 ms at h_s = 1 ms), from the convergence study.
 N_SUB = 10
 #: sub-steps per sample when both motors are clear of zero speed (see :func:`sample_step`).
-N_COARSE = 4
+N_COARSE = 3
 
 
 @nb.njit(cache=True, fastmath=FAST)
@@ -56,7 +58,7 @@ def kinematic_error(theta: float, p: np.ndarray, j: int) -> tuple[float, float]:
 def transmission(x: np.ndarray, p: np.ndarray, j: int, guess: float = 0.0
                  ) -> tuple[float, float, float, float]:
     """Flexspline torque ``tau_f,j`` (Nm), torsion ``dtheta_j``, ``e_ke'(theta_j)`` and the
-    elastic torque (the warm start for the next call, see :func:`phi_inv`).
+    elastic torque (the warm start for the next call, see :func:`phi_inv_d`).
 
     ``dtheta = theta / gamma + e_ke(theta) - q`` (MODEL.md section 2) and
     ``tau_f = phi^-1(dtheta)`` with the backlash, stiffness and hysteresis effects.
@@ -66,9 +68,32 @@ def transmission(x: np.ndarray, p: np.ndarray, j: int, guess: float = 0.0
     e, de = kinematic_error(th, p, j)
     d = th / gamma + e - x[j]
     dz, slope = dead_zone(d, p[K.P_backlash_1 + j], p[K.P_backlash_eps_1 + j])
-    tau = phi_inv(dz, gamma, p[K.P_k_f0], p[K.P_c_f], p[K.P_k_w0], p[K.P_c_w],
-                  p[K.P_stiff_scale_1 + j], p[K.P_stiff_c3_1 + j], guess)
+    tau = phi_inv_d(dz, gamma, p[K.P_k_f0], p[K.P_c_f], p[K.P_k_w0], p[K.P_c_w],
+                    p[K.P_stiff_scale_1 + j], p[K.P_stiff_c3_1 + j], guess)[0]
     return tau * slope + x[8 + j], d, de, tau
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def transmission_warm(x: np.ndarray, p: np.ndarray, j: int, hint: np.ndarray
+                      ) -> tuple[float, float, float]:
+    """:func:`transmission` started from ``hint`` (see :func:`rhs`), which it updates;
+    returns ``tau_f``, ``dtheta`` and ``e_ke'``."""
+    gamma = p[K.P_gamma]
+    th = x[2 + j]
+    e, de = kinematic_error(th, p, j)
+    d = th / gamma + e - x[j]
+    dz, slope = dead_zone(d, p[K.P_backlash_1 + j], p[K.P_backlash_eps_1 + j])
+    guess = hint[j]
+    full = hint.size >= N_HINT
+    if full and hint[4 + j] > 0.0:
+        guess += (dz - hint[2 + j]) / hint[4 + j]
+    tau, dphi = phi_inv_d(dz, gamma, p[K.P_k_f0], p[K.P_c_f], p[K.P_k_w0], p[K.P_c_w],
+                          p[K.P_stiff_scale_1 + j], p[K.P_stiff_c3_1 + j], guess)
+    hint[j] = tau
+    if full:
+        hint[2 + j] = dz
+        hint[4 + j] = dphi
+    return tau * slope + x[8 + j], d, de
 
 
 @nb.njit(cache=True, fastmath=FAST)
@@ -101,14 +126,15 @@ def rhs(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, dx: np.ndarra
     """Write ``dx/dt`` into ``dx`` for the motor torques ``tau_m`` (Nm, motor shaft, after
     saturation and torque-constant scaling). MODEL.md section 4.
 
-    ``hint`` (2 floats) carries the elastic torques of the previous call as the start of the
-    compliance inversion; it is updated in place and only changes the result at 1e-14.
+    ``hint`` carries the compliance inversion's warm start between calls and is updated in
+    place: the elastic torques of the previous call (2 floats) or, with :data:`N_HINT` floats,
+    also their torsions and compliances, from which the start is extrapolated to first order
+    (one Newton step fewer). It only changes the result at 1e-14.
     """
     gamma = p[K.P_gamma]
     tf1 = tf2 = fm1 = fm2 = 0.0
     for j in range(2):
-        tau_f, _, de, tau_el = transmission(x, p, j, hint[j])
-        hint[j] = tau_el
+        tau_f, _, de = transmission_warm(x, p, j, hint)
         thd = x[6 + j]
         w = thd / gamma
         fr = friction_total(w, x[j], t, p[K.P_f_c], p[K.P_f_s], p[K.P_f_tau], p[K.P_b],
@@ -190,9 +216,10 @@ def sample_step(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: fl
     ``(f_c + f_s) / (eps_w gamma I_m)``, 7500 1/s here). When both motors stay clear of it for
     the whole sample -- ``|w| > 1.5 |w_dot| h + 10 eps_w`` at its start, where ``sech^2`` is
     below 1e-8 -- the arm is smooth and ``n_coarse`` sub-steps suffice; otherwise ``n_sub`` are
-    taken (``benchmarks/convergence.py`` measures both: worst 50 ms error 1.0e-7 rad either way;
-    a margin of ``2 |w_dot| h + 25 eps_w`` gave the same error with 30 % instead of 26 % fine
-    samples on the speed benchmark's torque). ``n_coarse = 0`` always takes ``n_sub``.
+    taken (``benchmarks/convergence.py``: worst 50 ms error 1.0e-7 rad with 10/3 as with 10/10,
+    tau_f 1.4e-4 Nm; 10/2 gives 3.6e-7 rad and 7.1e-4 Nm; a margin of ``2 |w_dot| h + 25 eps_w``
+    gave the same error with 30 % instead of 26 % fine samples on the speed benchmark's torque).
+    ``n_coarse = 0`` always takes ``n_sub``.
     """
     k1 = np.empty(N_STATE)
     rhs(t, x, tau_m, p, k1, hint)
@@ -243,7 +270,7 @@ def simulate(x0: np.ndarray, t0: float, tau_cmd: np.ndarray, p: np.ndarray,
     xs = np.empty((n + 1, N_STATE))
     tf = np.empty((n + 1, 2))
     x = x0.copy()
-    hint = np.zeros(2)
+    hint = np.zeros(N_HINT)
     xs[0] = x
     for j in range(2):
         tf[0, j] = transmission(x, p, j)[0]
@@ -277,5 +304,5 @@ def advance(t: float, x: np.ndarray, tau_cmd1: float, tau_cmd2: float, p: np.nda
             return False
         x[:] = xt
     for j in range(2):
-        tau_f[j] = transmission(x, p, j, hint[j])[0]
+        tau_f[j] = transmission(x, p, j, hint[j])[0]  # hint untouched: as simulate()
     return True

@@ -14,6 +14,7 @@ import numpy as np
 from mrm_cosim.params import ArmParams, Effects, pack
 from mrm_cosim.plant.dynamics import (
     N_COARSE,
+    N_HINT,
     N_STATE,
     N_SUB,
     is_sane,
@@ -84,7 +85,7 @@ class Plant:
         self.t = float(t0)
         self.sensors = Sensors(self.arm)
         self.current = np.zeros(2)
-        self._hint = np.zeros(2)
+        self._hint = np.zeros(N_HINT)
 
     def step(self, tau_cmd: np.ndarray) -> None:
         """Hold ``tau_cmd`` (Nm, motor shaft) over one sample period ``h_s`` and advance.
