@@ -11,8 +11,9 @@ Prints wall time and real-time factor (simulated s per wall s) of:
 and the FMI overhead = master wall / monolithic wall. Each host runs in its own process.
 Targets (the issue): RTF >= 10, not slower than libcosim, overhead <= 2x monolithic.
 
-Usage: ``python benchmarks/cosim_speed.py [--stop-time T] [--fmu-dir DIR]`` (FMUs are built
-into a temporary folder unless ``--fmu-dir`` is given).
+Usage: ``python benchmarks/cosim_speed.py [--stop-time T] [--fmu-dir DIR] [--repeat N]`` (FMUs
+are built into a temporary folder unless ``--fmu-dir`` is given; each runner runs N times,
+interleaved, and its best wall time is shown).
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--stop-time", type=float, default=80.0)
     ap.add_argument("--fmu-dir", default=None)
+    ap.add_argument("--repeat", type=int, default=3, help="rounds; the best wall time is shown")
     a = ap.parse_args()
     stop = a.stop_time
     with tempfile.TemporaryDirectory() as tmp:
@@ -73,30 +75,31 @@ def main() -> int:
 
         sc = load_scenario(SCENARIO, fmu_dir=fmu_dir)
         ssp = export_ssp(sc, Path(tmp) / "paper_2dof.ssp", stop_time=stop)
-        rows: list[tuple[str, dict | None]] = []
-        for alg in ("jacobi", "gauss-seidel"):
-            print(f"master ({alg}) ...", flush=True)
-            rows.append((f"master {alg}", _run(["-c", MASTER, str(SCENARIO), fmu_dir, alg,
-                                                str(stop)])))
-        print("libcosim ...", flush=True)
-        rows.append(("libcosim (SSP)", _run(["-m", "mrm_cosim.cosim.hosts", "libcosim", str(ssp),
-                                             "--no-record", "--stop-time", str(stop)])))
+        jobs: list[tuple[str, list[str]]] = [
+            (f"master {alg}", ["-c", MASTER, str(SCENARIO), fmu_dir, alg, str(stop)])
+            for alg in ("jacobi", "gauss-seidel")
+        ]
+        jobs.append(("libcosim (SSP)", ["-m", "mrm_cosim.cosim.hosts", "libcosim", str(ssp),
+                                        "--no-record", "--stop-time", str(stop)]))
         try:
             import ecospy  # noqa: F401
 
-            print("ecos ...", flush=True)
-            rows.append(("ecos (SSP)", _run(["-m", "mrm_cosim.cosim.hosts", "ecos", str(ssp),
-                                             "--no-record", "--stop-time", str(stop)])))
+            jobs.append(("ecos (SSP)", ["-m", "mrm_cosim.cosim.hosts", "ecos", str(ssp),
+                                        "--no-record", "--stop-time", str(stop)]))
         except ImportError:
             print("ecos: ecospy not installed, skipped")
-        try:
-            import mrm_cosim.monolithic  # noqa: F401
-
-            print("monolithic ...", flush=True)
-            rows.append(("monolithic (no FMI)", _run(["-c", MONO, str(stop)])))
-        except ImportError:
-            print("monolithic: not available, skipped")
-    print(f"\npaper_2dof, {stop:g} s simulated, 1 ms communication step, 6 FMU instances")
+        jobs.append(("monolithic (no FMI)", ["-c", MONO, str(stop)]))
+        # rounds interleave the runners so that machine noise hits them alike; best of rounds
+        best: dict[str, dict | None] = {name: None for name, _ in jobs}
+        for k in range(a.repeat):
+            for name, args in jobs:
+                print(f"round {k + 1}/{a.repeat}: {name} ...", flush=True)
+                r = _run(args)
+                if r is not None and (best[name] is None or r["wall"] < best[name]["wall"]):
+                    best[name] = r
+        rows = list(best.items())
+    print(f"\npaper_2dof, {stop:g} s simulated, 1 ms communication step, 6 FMU instances; "
+          f"best of {a.repeat} rounds")
     print(f"{'runner':24s} {'wall (s)':>10s} {'x real time':>12s}")
     walls = {}
     for name, r in rows:

@@ -12,12 +12,15 @@ step.
 from pythonfmu import Fmi2Slave
 
 from mrm_cosim.controller.adapter import ControllerCore
-from mrm_cosim.fmi.slave import declare, report_error
+from mrm_cosim.fmi.slave import declare, fast_get_real, fast_set_real, report_error
 
 
 class DecentralizedController(Fmi2Slave):
     author = "mrm-cosim"
     description = "Decentralized robust joint controller with torque feedback (MODEL.md 7)"
+
+    get_real = fast_get_real
+    set_real = fast_set_real
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

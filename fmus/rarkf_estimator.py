@@ -12,12 +12,15 @@ in ``h``. A bad parameter is logged with fmi2Error at the end of initialization 
 from pythonfmu import Fmi2Slave
 
 from mrm_cosim.estimator.adapter import EstimatorStepper
-from mrm_cosim.fmi.slave import declare, report_error
+from mrm_cosim.fmi.slave import declare, fast_get_real, fast_set_real, report_error
 
 
 class RarkfEstimator(Fmi2Slave):
     author = "mrm-cosim"
     description = "Per-joint torque estimator from dual encoders: RARKF and baselines (MODEL.md)"
+
+    get_real = fast_get_real
+    set_real = fast_set_real
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -8,12 +8,15 @@ parameters are the fields of ``TrajectoryParams``.
 from pythonfmu import Fmi2Slave
 
 from mrm_cosim.controller.adapter import TrajectoryCore
-from mrm_cosim.fmi.slave import declare, report_error
+from mrm_cosim.fmi.slave import declare, fast_get_real, fast_set_real, report_error
 
 
 class TrajectoryGenerator(Fmi2Slave):
     author = "mrm-cosim"
     description = "Desired joint trajectories: sums of sinusoids, smooth start"
+
+    get_real = fast_get_real
+    set_real = fast_set_real
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

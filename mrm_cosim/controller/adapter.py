@@ -28,6 +28,7 @@ class ControllerCore:
 
     def __init__(self, params: ControllerParams) -> None:
         self.ctrl = JointController(params)
+        self._h = self._n = None  # the last communication step and its sample count
 
     @staticmethod
     def ports() -> list[Port]:
@@ -47,18 +48,21 @@ class ControllerCore:
         """Run the law on the inputs of ``io`` (attributes named as the ports) for a
         communication step ``h``; write the outputs to ``io``. Returns an error message or
         None."""
-        hc = self.ctrl.p.h
-        n = round(h / hc)
-        if n < 1 or abs(n * hc - h) > 1e-9 * max(h, 1e-12):
-            return (
-                f"communication step {h!r} s is not a positive multiple of the controller's"
-                f" sample period h = {hc!r} s"
-            )
+        if h != self._h:
+            hc = self.ctrl.p.h
+            n = round(h / hc)
+            if n < 1 or abs(n * hc - h) > 1e-9 * max(h, 1e-12):
+                return (
+                    f"communication step {h!r} s is not a positive multiple of the controller's"
+                    f" sample period h = {hc!r} s"
+                )
+            self._h, self._n = h, n
         u = (io.theta_meas, io.q_meas, io.tau_hat, io.q_d, io.q_d_dot, io.q_d_ddot)
-        if not all(math.isfinite(v) for v in u):
+        f = math.isfinite
+        if not (f(u[0]) and f(u[1]) and f(u[2]) and f(u[3]) and f(u[4]) and f(u[5])):
             return f"an input of the controller is not finite at t = {t:.6g} s: {u}"
         c = self.ctrl
-        for _ in range(n):
+        for _ in range(self._n):
             tau = c.step(*u)
         io.tau_cmd = tau
         io.r = c.r
@@ -86,8 +90,6 @@ class TrajectoryCore:
         return cls(TrajectoryParams.from_values(values))
 
     def write_outputs(self, io: Any, t: float) -> None:
-        for i in (1, 2):
-            qd, qdd, qddd = self.traj.joint(i, t)
-            setattr(io, f"q_d_{i}", qd)
-            setattr(io, f"q_d_dot_{i}", qdd)
-            setattr(io, f"q_d_ddot_{i}", qddd)
+        j = self.traj.joint
+        io.q_d_1, io.q_d_dot_1, io.q_d_ddot_1 = j(1, t)
+        io.q_d_2, io.q_d_dot_2, io.q_d_ddot_2 = j(2, t)

@@ -342,6 +342,28 @@ class _Instance:
                 get()
                 pub(vals)
 
+        # Jacobi: set the inputs from the values of the last point and step, in one call (the
+        # published values only change after every due instance has stepped)
+        if g_i is None:
+            if g_r is None:
+                def pre_step(vals, t):  # noqa: ARG001
+                    st = do(c, t, hh, 1)
+                    if st > 1:
+                        check(st, "fmi2DoStep", t)
+            else:
+                def pre_step(vals, t):
+                    buf_in_r[:n_in_r] = g_r(vals)
+                    st = set_r(c, vr_in_r, n_in_r, buf_in_r)
+                    if st > 1:
+                        check(st, "fmi2SetReal")
+                    st = do(c, t, hh, 1)
+                    if st > 1:
+                        check(st, "fmi2DoStep", t)
+        else:
+            def pre_step(vals, t):
+                pre(vals)
+                step(t)
+
         if g_r is not None and g_i is None:
             def step_get(vals, t):
                 buf_in_r[:n_in_r] = g_r(vals)
@@ -360,6 +382,7 @@ class _Instance:
 
         self._pre, self._get, self._pub = pre, get, pub
         self.pre, self.step, self.get_pub, self.fused = pre, step, get_pub, step_get
+        self.pre_step = pre_step
 
 
 # ------------------------------------------------------------------ the master
@@ -569,8 +592,7 @@ class Master:
 
         period = functools.reduce(lcm, (i.every for i in insts), 1)
         due = [[i for i in insts if k % i.every == 0] for k in range(period)]
-        pres = [[i.pre for i in d] for d in due]
-        stepf = [[i.step for i in d] for d in due]
+        presteps = [[i.pre_step for i in d] for d in due]
         # Jacobi: outputs are read and published where the step ends
         ends = [[i.get_pub for i in insts if k % i.every == 0] for k in range(period)]
         fused = [[i.fused for i in d] for d in due]
@@ -589,10 +611,8 @@ class Master:
                 t = t0 + k * h
             ph = k % period
             if jacobi:
-                for f in pres[ph]:
-                    f(vals)
-                for f in stepf[ph]:
-                    f(t)
+                for f in presteps[ph]:
+                    f(vals, t)
                 for f in ends[(k + 1) % period]:
                     f(vals)
             else:

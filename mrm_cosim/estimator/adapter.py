@@ -34,6 +34,7 @@ class EstimatorStepper:
     def __init__(self, params: EstimatorParams) -> None:
         self.est = TorqueEstimator(params)
         self.h_s = float(params.h_s)
+        self._h = self._n = None  # the last communication step and its sample count
 
     @staticmethod
     def ports() -> list[Port]:
@@ -72,19 +73,22 @@ class EstimatorStepper:
         self, theta_meas: float, q_meas: float, current: float, t: float, h: float
     ) -> str | None:
         """Process the inputs of time ``t`` over a step ``h``; returns an error message or None."""
-        n = round(h / self.h_s)
-        if n < 1 or abs(n * self.h_s - h) > 1e-9 * max(h, 1e-12):
-            return (
-                f"communication step {h!r} s is not a positive multiple of the estimator's"
-                f" sample period h_s = {self.h_s!r} s"
-            )
+        if h != self._h:
+            n = round(h / self.h_s)
+            if n < 1 or abs(n * self.h_s - h) > 1e-9 * max(h, 1e-12):
+                return (
+                    f"communication step {h!r} s is not a positive multiple of the estimator's"
+                    f" sample period h_s = {self.h_s!r} s"
+                )
+            self._h, self._n = h, n
         if not (math.isfinite(theta_meas) and math.isfinite(q_meas) and math.isfinite(current)):
             return (
                 f"estimator input not finite at t = {t:.6g} s: theta_meas = {theta_meas}, "
                 f"q_meas = {q_meas}, current = {current}"
             )
-        for _ in range(n):
-            self.est.step(theta_meas, q_meas, current)
+        step = self.est.step
+        for _ in range(self._n):
+            step(theta_meas, q_meas, current)
         return None
 
     def initial_outputs(self, theta_meas: float, q_meas: float, current: float) -> dict[str, float]:
@@ -101,5 +105,10 @@ class EstimatorStepper:
         return {"tau_hat": e.tau_hat, "tau_meas": e.tau_meas, "robust_mode": int(e.mode)}
 
     def write_outputs(self, target: Any, values: dict[str, float] | None = None) -> None:
-        for k, v in (self.outputs() if values is None else values).items():
+        """Set the outputs as attributes of ``target`` (the FMU adapter)."""
+        if values is None:
+            e = self.est
+            target.tau_hat, target.tau_meas, target.robust_mode = e.tau_hat, e.tau_meas, int(e.mode)
+            return
+        for k, v in values.items():
             setattr(target, k, v)
