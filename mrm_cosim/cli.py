@@ -89,7 +89,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     sc = _load(args)
     try:
-        master = Master(sc, algorithm=args.algorithm, stop_time=args.stop_time)
+        master = Master(sc, algorithm=args.algorithm, stop_time=args.stop_time,
+                        engine=args.engine)
     except ScenarioError as exc:
         raise UserError(str(exc)) from None
     out = Path(args.out or Path("out") / sc.name)
@@ -308,6 +309,9 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--algorithm", choices=["jacobi", "gauss-seidel"], default=None,
                    help="stepping order (default: the scenario's)")
     x.add_argument("--stop-time", type=float, default=None, help="stop time (s)")
+    x.add_argument("--engine", choices=["compiled", "python"], default="compiled",
+                   help="stepping loop: compiled (numba, default) or python (ctypes); the "
+                        "results are identical")
     x.add_argument("--fmu-dir", default=None,
                    help="folder with the project's FMUs (instead of the scenario's paths)")
     x.add_argument("--build", action="store_true",

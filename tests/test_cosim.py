@@ -297,3 +297,29 @@ def test_ctrl_c_keeps_results(fmus, tmp_path):
     assert "interrupted (Ctrl-C); results kept up to t =" in err and "Traceback" not in err
     data = read_csv(out / "results.csv")
     assert 1 < len(data["time"]) < 60001
+
+
+def test_compiled_and_python_engines_identical(fmus, tmp_path):
+    """The compiled stepping loop does what the Python loop does, bit for bit: both orders,
+    and with instances stepping every 10th communication point."""
+    smoke = load_scenario(SCEN / "smoke.toml", fmu_dir=fmus)
+    text = (SCEN / "smoke.toml").read_text().replace("step = 1e-3 ", "step = 1e-4 ")
+    text = text.replace("parameters = { h_s = 1e-3, n_sub = 10, seed = 0 }",
+                        "parameters = { h_s = 1e-4, n_sub = 1, seed = 0 }")
+    for c in ("controller_1", "controller_2", "estimator_1", "estimator_2"):
+        text = text.replace(f"[components.{c}]\n", f"[components.{c}]\nevery = 10\n")
+    multirate = load_scenario(_write(tmp_path, text), fmu_dir=fmus)
+    for sc, stop in ((smoke, 0.3), (multirate, 0.05)):
+        for alg in ("jacobi", "gauss-seidel"):
+            a = Master(sc, algorithm=alg, stop_time=stop, engine="python").run()
+            b = Master(sc, algorithm=alg, stop_time=stop, engine="compiled").run()
+            assert a.stopped is None and b.stopped is None
+            assert np.array_equal(a.time, b.time)
+            assert a.columns.keys() == b.columns.keys()
+            for name, col in a.columns.items():
+                assert np.array_equal(col, b.columns[name]), (alg, name)
+
+
+def test_unknown_engine_refused(smoke):
+    with pytest.raises(ScenarioError, match="engine 'fast' is not one of"):
+        Master(smoke, engine="fast")

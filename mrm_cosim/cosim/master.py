@@ -19,9 +19,11 @@ with libcosim and ecos to round-off):
   this point, and publishes its outputs as soon as it has stepped. The default order comes from
   the wiring (:func:`gauss_seidel_order`); a scenario may give ``experiment.order``.
 
-The stepping loop uses the FMI functions through ctypes directly, with the value references and
-the buffers of every instance prepared once (profiled: fmpy's ``getReal``/``setReal`` wrappers
-convert lists on every call).
+Two stepping engines give byte-identical results: ``"compiled"`` (default) runs the steps in
+:mod:`mrm_cosim.cosim.compiled`, numba calling the FMI functions by address; ``"python"`` uses
+the FMI functions through ctypes directly, with the value references and the buffers of every
+instance prepared once (profiled: fmpy's ``getReal``/``setReal`` wrappers convert lists on every
+call).
 """
 
 from __future__ import annotations
@@ -389,6 +391,9 @@ class _Instance:
 
 
 ProgressFn = Callable[[float, float], None]
+#: stepping engines of :class:`Master`
+ENGINES = ("compiled", "python")
+_CHUNK = 256  # communication steps per call of the compiled loop
 
 
 class Master:
@@ -400,13 +405,16 @@ class Master:
     """
 
     def __init__(self, scenario: Scenario, *, algorithm: str | None = None,
-                 stop_time: float | None = None, accumulate_time: bool = False) -> None:
+                 stop_time: float | None = None, accumulate_time: bool = False,
+                 engine: str = "compiled") -> None:
         from mrm_cosim.cosim.scenario import ALGORITHMS, ScenarioError
 
         sc = scenario
         problems = []
         if algorithm is not None and algorithm not in ALGORITHMS:
             problems.append(f"algorithm {algorithm!r} is not one of {ALGORITHMS}")
+        if engine not in ENGINES:
+            problems.append(f"engine {engine!r} is not one of {ENGINES}")
         if stop_time is not None:
             n = (stop_time - sc.start_time) / sc.step
             if not math.isfinite(stop_time) or stop_time <= sc.start_time:
@@ -421,6 +429,10 @@ class Master:
         #: communication time ``t_k = t_0 + k h`` (as libcosim, exact in ns), or with
         #: ``accumulate_time`` ``t_k = t_(k-1) + h`` (as ecos; differs by round-off)
         self.accumulate_time = accumulate_time
+        #: ``"compiled"``: the steps run in :mod:`mrm_cosim.cosim.compiled` (FMI functions
+        #: called by address from numba); ``"python"``: the ctypes loop of this module. Both
+        #: give byte-identical results.
+        self.engine = engine
         self.algorithm = algorithm or sc.algorithm
         self.stop_time = float(stop_time) if stop_time is not None else sc.stop_time
         self.infos = check_wiring(sc)
@@ -587,6 +599,40 @@ class Master:
     _rows_done = 0
 
     def _loop(self, insts, vals, rec_slots, data, n, h, t0, re, progress) -> int:
+        if self.engine == "compiled":
+            return self._loop_compiled(insts, vals, rec_slots, data, n, h, t0, re, progress)
+        return self._loop_python(insts, vals, rec_slots, data, n, h, t0, re, progress)
+
+    def _loop_compiled(self, insts, vals, rec_slots, data, n, h, t0, re, progress) -> int:
+        from mrm_cosim.cosim.compiled import CALLS, CompiledLoop
+
+        loop = CompiledLoop(insts, vals, rec_slots, self.algorithm == "jacobi",
+                            self.accumulate_time)
+        self._rows_done = rows = 1
+        k, t = 0, t0
+        stop = self._interrupt
+        next_report = _time.perf_counter() + 0.5
+        while k < n:
+            if stop[0]:
+                raise KeyboardInterrupt
+            # chunks short enough that Ctrl-C and the progress bar answer within milliseconds
+            k, t, rows = loop.run(k, min(n, k + _CHUNK), t0, t, h, data, rows, re)
+            self._rows_done = rows
+            st = loop.status
+            if st[0] > 1:
+                call = CALLS[int(st[2])]
+                at = t0 + int(st[3]) * h if call == "fmi2DoStep" else None
+                insts[int(st[1])]._check(int(st[0]), call, at)  # noqa: SLF001
+            if progress is not None:
+                now = _time.perf_counter()
+                if now >= next_report:
+                    next_report = now + 0.5
+                    progress(t0 + k * h, self.stop_time)
+        if progress is not None:
+            progress(self.stop_time, self.stop_time)
+        return rows
+
+    def _loop_python(self, insts, vals, rec_slots, data, n, h, t0, re, progress) -> int:
         import functools
         from math import lcm
 
