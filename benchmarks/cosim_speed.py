@@ -2,8 +2,8 @@
 
 Prints wall time and real-time factor (simulated s per wall s) of:
 
-* our master (fmpy FMU2Slave, ctypes fast path), Jacobi and Gauss-Seidel, recording as the
-  scenario says;
+* our master (fmpy FMU2Slave, compiled stepping engine), Jacobi and Gauss-Seidel, recording as
+  the scenario says, and Jacobi with the python (ctypes) engine;
 * libcosim (libcosimpy) on the exported SSP, one ``simulate_until`` (nothing recorded);
 * ecos (ecospy) on the same SSP, one ``step(n)``, if installed;
 * the monolithic runner (``mrm_cosim.monolithic.run_closed_loop``, no FMI), if available;
@@ -32,7 +32,7 @@ MASTER = """
 import json, sys
 from mrm_cosim.cosim import Master, load_scenario
 sc = load_scenario(sys.argv[1], fmu_dir=sys.argv[2])
-m = Master(sc, algorithm=sys.argv[3], stop_time=float(sys.argv[4]))
+m = Master(sc, algorithm=sys.argv[3], stop_time=float(sys.argv[4]), engine=sys.argv[5])
 r = m.run()
 print(json.dumps({"wall": r.wall_time, "sim": r.sim_time, "stopped": r.stopped}), flush=True)
 """
@@ -76,9 +76,11 @@ def main() -> int:
         sc = load_scenario(SCENARIO, fmu_dir=fmu_dir)
         ssp = export_ssp(sc, Path(tmp) / "paper_2dof.ssp", stop_time=stop)
         jobs: list[tuple[str, list[str]]] = [
-            (f"master {alg}", ["-c", MASTER, str(SCENARIO), fmu_dir, alg, str(stop)])
+            (f"master {alg}", ["-c", MASTER, str(SCENARIO), fmu_dir, alg, str(stop), "compiled"])
             for alg in ("jacobi", "gauss-seidel")
         ]
+        jobs.append(("master jacobi, python", ["-c", MASTER, str(SCENARIO), fmu_dir, "jacobi",
+                                               str(stop), "python"]))
         jobs.append(("libcosim (SSP)", ["-m", "mrm_cosim.cosim.hosts", "libcosim", str(ssp),
                                         "--no-record", "--stop-time", str(stop)]))
         try:
