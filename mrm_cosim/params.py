@@ -46,15 +46,19 @@ def _check(name: str, value: float, lo: float, hi: float, lo_open: bool, hi_open
                              f"{kind} {lb}{lo:g}, {hi:g}{rb}")
 
 
-def _validate_fields(obj: Any, integers: frozenset[str] | set[str] = frozenset()) -> None:
-    """Check every field of a dataclass against the ``range`` in its metadata (see ``_p``)."""
+def validate_fields(obj: Any, integers: frozenset[str] | set[str] = frozenset()) -> None:
+    """Check every field of a dataclass against the ``range`` in its metadata (see
+    :func:`param`)."""
     for f in fields(obj):
         lo, hi, lo_open, hi_open = f.metadata.get("range", (-math.inf, math.inf, True, True))
         _check(f.name, getattr(obj, f.name), lo, hi, lo_open, hi_open, f.name in integers)
 
 
-def _p(default: float, unit: str, desc: str, lo: float = -math.inf, hi: float = math.inf,
-       lo_open: bool = True, hi_open: bool = True) -> Any:
+def param(default: float, unit: str, desc: str, lo: float = -math.inf, hi: float = math.inf,
+          lo_open: bool = True, hi_open: bool = True) -> Any:
+    """A dataclass field with its unit, description and allowed range (open or closed ends),
+    which :func:`validate_fields` checks; the parameter classes of the estimator, controller
+    and trajectory use it too."""
     return field(default=default, metadata={"unit": unit, "description": desc,
                                             "range": (lo, hi, lo_open, hi_open)})
 
@@ -68,51 +72,53 @@ class ArmParams:
     """Reference 2-DOF arm with harmonic-drive joints (MODEL.md, ``reference_mrm2.toml``)."""
 
     # [arm]
-    g: float = _p(9.81, "m/s2", "gravity, vertical plane, q = 0 hanging down", **NONNEG)
+    g: float = param(9.81, "m/s2", "gravity, vertical plane, q = 0 hanging down", **NONNEG)
     # [link1]
-    m1: float = _p(1.2, "kg", "link 1 mass", **POS)
-    l1: float = _p(0.30, "m", "link 1 length, joint 1 to joint 2", **POS)
-    lc1: float = _p(0.15, "m", "joint 1 to link 1 centre of mass", **NONNEG)
-    I1: float = _p(0.009, "kg.m2", "link 1 inertia about its centre of mass", **NONNEG)
+    m1: float = param(1.2, "kg", "link 1 mass", **POS)
+    l1: float = param(0.30, "m", "link 1 length, joint 1 to joint 2", **POS)
+    lc1: float = param(0.15, "m", "joint 1 to link 1 centre of mass", **NONNEG)
+    I1: float = param(0.009, "kg.m2", "link 1 inertia about its centre of mass", **NONNEG)
     # [link2]
-    m2: float = _p(0.5, "kg", "link 2 mass", **POS)
-    l2: float = _p(0.25, "m", "link 2 length, joint 2 to tool point", **POS)
-    lc2: float = _p(0.125, "m", "joint 2 to link 2 centre of mass", **NONNEG)
-    I2: float = _p(0.0026, "kg.m2", "link 2 inertia about its centre of mass", **NONNEG)
+    m2: float = param(0.5, "kg", "link 2 mass", **POS)
+    l2: float = param(0.25, "m", "link 2 length, joint 2 to tool point", **POS)
+    lc2: float = param(0.125, "m", "joint 2 to link 2 centre of mass", **NONNEG)
+    I2: float = param(0.0026, "kg.m2", "link 2 inertia about its centre of mass", **NONNEG)
     # [actuator2], [payload]
-    m_a2: float = _p(0.6, "kg", "actuator 2 carried at the elbow (point mass)", **NONNEG)
-    m_p: float = _p(0.0, "kg", "payload point mass at the tool point", **NONNEG)
+    m_a2: float = param(0.6, "kg", "actuator 2 carried at the elbow (point mass)", **NONNEG)
+    m_p: float = param(0.0, "kg", "payload point mass at the tool point", **NONNEG)
     # [joint]: both joints
-    gamma: float = _p(100.0, "1", "harmonic-drive reduction ratio", lo=1.0, lo_open=False)
-    I_m: float = _p(4.0e-6, "kg.m2", "motor rotor + wave generator inertia, motor side", **POS)
-    k_f0: float = _p(2500.0, "N.m/rad", "flexspline stiffness at zero torque, link side", **POS)
-    c_f: float = _p(0.25, "1/(N.m)", "flexspline stiffening", **POS)
-    k_w0: float = _p(0.5, "N.m/rad", "wave-generator stiffness at zero torque, motor side", **POS)
-    c_w: float = _p(100.0, "1/(N.m)", "wave-generator stiffening", **POS)
-    A_ke: float = _p(8.0e-5, "rad", "kinematic error amplitude, link side, 2 cycles/motor rev",
-                     **NONNEG)
-    phi_ke: float = _p(0.0, "rad", "kinematic error phase")
-    f_c: float = _p(0.004, "N.m", "Coulomb friction, motor shaft", **NONNEG)
-    f_s: float = _p(0.002, "N.m", "Stribeck excess friction, motor shaft", **NONNEG)
-    f_tau: float = _p(100.0, "s2/rad2", "Stribeck shape on w = theta_dot/gamma", **NONNEG)
-    b: float = _p(0.004, "N.m.s/rad", "viscous friction per rad/s of w, motor shaft", **NONNEG)
-    eps_w: float = _p(0.002, "rad/s", "smoothing of sgn(w)", **POS)
-    K_t: float = _p(0.035, "N.m/A", "motor torque constant", **POS)
-    tau_max: float = _p(0.12, "N.m", "motor torque limit, motor shaft", **POS)
+    gamma: float = param(100.0, "1", "harmonic-drive reduction ratio", lo=1.0, lo_open=False)
+    I_m: float = param(4.0e-6, "kg.m2", "motor rotor + wave generator inertia, motor side", **POS)
+    k_f0: float = param(2500.0, "N.m/rad", "flexspline stiffness at zero torque, link side", **POS)
+    c_f: float = param(0.25, "1/(N.m)", "flexspline stiffening", **POS)
+    k_w0: float = param(
+        0.5, "N.m/rad", "wave-generator stiffness at zero torque, motor side", **POS
+    )
+    c_w: float = param(100.0, "1/(N.m)", "wave-generator stiffening", **POS)
+    A_ke: float = param(8.0e-5, "rad", "kinematic error amplitude, link side, 2 cycles/motor rev",
+                        **NONNEG)
+    phi_ke: float = param(0.0, "rad", "kinematic error phase")
+    f_c: float = param(0.004, "N.m", "Coulomb friction, motor shaft", **NONNEG)
+    f_s: float = param(0.002, "N.m", "Stribeck excess friction, motor shaft", **NONNEG)
+    f_tau: float = param(100.0, "s2/rad2", "Stribeck shape on w = theta_dot/gamma", **NONNEG)
+    b: float = param(0.004, "N.m.s/rad", "viscous friction per rad/s of w, motor shaft", **NONNEG)
+    eps_w: float = param(0.002, "rad/s", "smoothing of sgn(w)", **POS)
+    K_t: float = param(0.035, "N.m/A", "motor torque constant", **POS)
+    tau_max: float = param(0.12, "N.m", "motor torque limit, motor shaft", **POS)
     # [sensors]
-    h_s: float = _p(0.001, "s", "sample period of every sensor and of the torque command", **POS)
-    N_m: float = _p(16384.0, "1", "motor encoder counts per motor revolution", lo=1.0,
-                    lo_open=False)
-    N_l: float = _p(131072.0, "1", "link encoder counts per link revolution", lo=1.0,
-                    lo_open=False)
-    sigma_i: float = _p(0.02, "A", "current noise standard deviation", **NONNEG)
-    lsb_i: float = _p(0.00244, "A", "current ADC step", **POS)
-    seed: float = _p(0.0, "1", "seed of the sensor-noise generator", lo=0.0, lo_open=False,
-                     hi=2.0**53)
+    h_s: float = param(0.001, "s", "sample period of every sensor and of the torque command", **POS)
+    N_m: float = param(16384.0, "1", "motor encoder counts per motor revolution", lo=1.0,
+                       lo_open=False)
+    N_l: float = param(131072.0, "1", "link encoder counts per link revolution", lo=1.0,
+                       lo_open=False)
+    sigma_i: float = param(0.02, "A", "current noise standard deviation", **NONNEG)
+    lsb_i: float = param(0.00244, "A", "current ADC step", **POS)
+    seed: float = param(0.0, "1", "seed of the sensor-noise generator", lo=0.0, lo_open=False,
+                        hi=2.0**53)
 
     def validate(self) -> ArmParams:
         """Raise :class:`ParameterError` naming the first field outside its range."""
-        _validate_fields(self)
+        validate_fields(self)
         if self.lc1 > self.l1 * 10 or self.lc2 > self.l2 * 10:
             raise ParameterError("parameter lc1/lc2 is more than ten link lengths: check units")
         return self
@@ -127,7 +133,7 @@ class ArmParams:
 
 
 def _e(default: float, unit: str, desc: str, **rng: Any) -> Any:
-    return _p(default, unit, desc, **rng)
+    return param(default, unit, desc, **rng)
 
 
 # The effects library: effect name -> its parameter stems. The physics and equations live in
@@ -218,7 +224,7 @@ class Effects:
 
     def validate(self) -> Effects:
         """Raise :class:`ParameterError` naming the first field outside its range."""
-        _validate_fields(self)
+        validate_fields(self)
         return self
 
     def replace(self, **changes: float) -> Effects:

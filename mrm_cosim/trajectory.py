@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from mrm_cosim.params import ParameterError, _p
+from mrm_cosim.params import ParameterError, param
 
 N_JOINTS = 2
 N_COMP = 3
@@ -37,43 +37,43 @@ _NONNEG = dict(lo=0.0, lo_open=False)
 class TrajectoryParams:
     """Sum-of-sinusoid reference, three components per joint (unused ones: amplitude 0)."""
 
-    amp_1_1: float = _p(0.5, "rad", "joint 1, component 1: amplitude", lo=-10.0, hi=10.0)
-    freq_1_1: float = _p(
+    amp_1_1: float = param(0.5, "rad", "joint 1, component 1: amplitude", lo=-10.0, hi=10.0)
+    freq_1_1: float = param(
         0.5, "Hz", "joint 1, component 1: frequency", lo=0.0, hi=50.0, lo_open=False
     )
-    phase_1_1: float = _p(0.0, "rad", "joint 1, component 1: phase")
-    amp_1_2: float = _p(0.0, "rad", "joint 1, component 2: amplitude", lo=-10.0, hi=10.0)
-    freq_1_2: float = _p(
+    phase_1_1: float = param(0.0, "rad", "joint 1, component 1: phase")
+    amp_1_2: float = param(0.0, "rad", "joint 1, component 2: amplitude", lo=-10.0, hi=10.0)
+    freq_1_2: float = param(
         0.0, "Hz", "joint 1, component 2: frequency", lo=0.0, hi=50.0, lo_open=False
     )
-    phase_1_2: float = _p(0.0, "rad", "joint 1, component 2: phase")
-    amp_1_3: float = _p(0.0, "rad", "joint 1, component 3: amplitude", lo=-10.0, hi=10.0)
-    freq_1_3: float = _p(
+    phase_1_2: float = param(0.0, "rad", "joint 1, component 2: phase")
+    amp_1_3: float = param(0.0, "rad", "joint 1, component 3: amplitude", lo=-10.0, hi=10.0)
+    freq_1_3: float = param(
         0.0, "Hz", "joint 1, component 3: frequency", lo=0.0, hi=50.0, lo_open=False
     )
-    phase_1_3: float = _p(0.0, "rad", "joint 1, component 3: phase")
-    amp_2_1: float = _p(0.5, "rad", "joint 2, component 1: amplitude", lo=-10.0, hi=10.0)
-    freq_2_1: float = _p(
+    phase_1_3: float = param(0.0, "rad", "joint 1, component 3: phase")
+    amp_2_1: float = param(0.5, "rad", "joint 2, component 1: amplitude", lo=-10.0, hi=10.0)
+    freq_2_1: float = param(
         0.5, "Hz", "joint 2, component 1: frequency", lo=0.0, hi=50.0, lo_open=False
     )
-    phase_2_1: float = _p(0.0, "rad", "joint 2, component 1: phase")
-    amp_2_2: float = _p(0.0, "rad", "joint 2, component 2: amplitude", lo=-10.0, hi=10.0)
-    freq_2_2: float = _p(
+    phase_2_1: float = param(0.0, "rad", "joint 2, component 1: phase")
+    amp_2_2: float = param(0.0, "rad", "joint 2, component 2: amplitude", lo=-10.0, hi=10.0)
+    freq_2_2: float = param(
         0.0, "Hz", "joint 2, component 2: frequency", lo=0.0, hi=50.0, lo_open=False
     )
-    phase_2_2: float = _p(0.0, "rad", "joint 2, component 2: phase")
-    amp_2_3: float = _p(0.0, "rad", "joint 2, component 3: amplitude", lo=-10.0, hi=10.0)
-    freq_2_3: float = _p(
+    phase_2_2: float = param(0.0, "rad", "joint 2, component 2: phase")
+    amp_2_3: float = param(0.0, "rad", "joint 2, component 3: amplitude", lo=-10.0, hi=10.0)
+    freq_2_3: float = param(
         0.0, "Hz", "joint 2, component 3: frequency", lo=0.0, hi=50.0, lo_open=False
     )
-    phase_2_3: float = _p(0.0, "rad", "joint 2, component 3: phase")
-    offset_1: float = _p(
+    phase_2_3: float = param(0.0, "rad", "joint 2, component 3: phase")
+    offset_1: float = param(
         0.0, "rad", "joint 1: constant offset (reached after the ramp)", lo=-10.0, hi=10.0
     )
-    offset_2: float = _p(
+    offset_2: float = param(
         0.0, "rad", "joint 2: constant offset (reached after the ramp)", lo=-10.0, hi=10.0
     )
-    t_ramp: float = _p(1.0, "s", "duration of the smooth start (0: none)", **_NONNEG)
+    t_ramp: float = param(1.0, "s", "duration of the smooth start (0: none)", **_NONNEG)
 
     def validate(self) -> TrajectoryParams:
         """Raise :class:`ParameterError` naming the first field outside its range."""

@@ -15,7 +15,7 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from mrm_cosim.params import ArmParams, ParameterError, _p, _validate_fields
+from mrm_cosim.params import ArmParams, ParameterError, param, validate_fields
 
 #: control law: the paper's decentralized robust law (41) / a PD baseline on the fed-back angle
 KIND_ROBUST, KIND_PD = 0, 1
@@ -31,7 +31,7 @@ _INT_FIELDS = ("kind", "feedback", "joint")
 
 
 def _i(default: int, desc: str, lo: int, hi: int) -> Any:
-    return _p(default, "1", desc, lo=lo, hi=hi, lo_open=False, hi_open=False)
+    return param(default, "1", desc, lo=lo, hi=hi, lo_open=False, hi_open=False)
 
 
 _ARM = ArmParams()
@@ -56,73 +56,79 @@ class ControllerParams:
     )
     joint: int = _i(1, "joint number i; i - 1 lower joints get coupling compensators", 1, 64)
     # --- sampling ---
-    h: float = _p(_ARM.h_s, "s", "sample period of the control law", **_POS)
+    h: float = param(_ARM.h_s, "s", "sample period of the control law", **_POS)
     # --- nominal joint model (the controller's own values; may differ from the plant) ---
-    gamma: float = _p(_ARM.gamma, "1", "reduction ratio", lo=1.0, lo_open=False)
-    I_m: float = _p(_ARM.I_m, "kg.m2", "motor rotor + wave generator inertia", **_POS)
-    f_c: float = _p(_ARM.f_c, "N.m", "nominal Coulomb friction (motor shaft)", **_NONNEG)
-    f_s: float = _p(_ARM.f_s, "N.m", "nominal Stribeck excess (motor shaft)", **_NONNEG)
-    f_tau: float = _p(_ARM.f_tau, "s2/rad2", "nominal Stribeck shape on w", **_NONNEG)
-    b: float = _p(_ARM.b, "N.m.s/rad", "nominal viscous friction per rad/s of w", **_NONNEG)
-    eps_w: float = _p(0.01, "rad/s", "controller's smoothing of sgn(w) (noise of w)", **_POS)
-    k_f0: float = _p(_ARM.k_f0, "N.m/rad", "nominal flexspline stiffness at zero torque", **_POS)
-    c_f: float = _p(_ARM.c_f, "1/(N.m)", "nominal flexspline stiffening", **_POS)
-    k_w0: float = _p(_ARM.k_w0, "N.m/rad", "nominal wave-generator stiffness", **_POS)
-    c_w: float = _p(_ARM.c_w, "1/(N.m)", "nominal wave-generator stiffening", **_POS)
-    A_ke: float = _p(_ARM.A_ke, "rad", "nominal kinematic error amplitude (link side)", **_NONNEG)
-    phi_ke: float = _p(_ARM.phi_ke, "rad", "nominal kinematic error phase")
+    gamma: float = param(_ARM.gamma, "1", "reduction ratio", lo=1.0, lo_open=False)
+    I_m: float = param(_ARM.I_m, "kg.m2", "motor rotor + wave generator inertia", **_POS)
+    f_c: float = param(_ARM.f_c, "N.m", "nominal Coulomb friction (motor shaft)", **_NONNEG)
+    f_s: float = param(_ARM.f_s, "N.m", "nominal Stribeck excess (motor shaft)", **_NONNEG)
+    f_tau: float = param(_ARM.f_tau, "s2/rad2", "nominal Stribeck shape on w", **_NONNEG)
+    b: float = param(_ARM.b, "N.m.s/rad", "nominal viscous friction per rad/s of w", **_NONNEG)
+    eps_w: float = param(0.01, "rad/s", "controller's smoothing of sgn(w) (noise of w)", **_POS)
+    k_f0: float = param(_ARM.k_f0, "N.m/rad", "nominal flexspline stiffness at zero torque", **_POS)
+    c_f: float = param(_ARM.c_f, "1/(N.m)", "nominal flexspline stiffening", **_POS)
+    k_w0: float = param(_ARM.k_w0, "N.m/rad", "nominal wave-generator stiffness", **_POS)
+    c_w: float = param(_ARM.c_w, "1/(N.m)", "nominal wave-generator stiffening", **_POS)
+    A_ke: float = param(
+        _ARM.A_ke, "rad", "nominal kinematic error amplitude (link side)", **_NONNEG
+    )
+    phi_ke: float = param(_ARM.phi_ke, "rad", "nominal kinematic error phase")
     # --- error dynamics (38) and linear feedback ---
-    lam: float = _p(30.0, "1/s", "lambda of r = e_dot + lambda e (38)", **_POS)
-    k_r: float = _p(
+    lam: float = param(30.0, "1/s", "lambda of r = e_dot + lambda e (38)", **_POS)
+    k_r: float = param(
         0.08, "N.m.s/rad", "direct gain on r (added to (41); 0 = paper's law)", **_NONNEG
     )
-    k_i: float = _p(
+    k_i: float = param(
         5.0, "N.m/rad", "integral gain on int r dt, every joint (added to (41))", **_NONNEG
     )
-    m_v: float = _p(
+    m_v: float = param(
         2e-4,
         "kg.m2",
         "virtual rotor inertia on the measured motor acceleration "
         "(damps the link modes under loop delay; added to (41))",
         **_NONNEG,
     )
-    f_a: float = _p(300.0, "Hz", "first-order low-pass of the motor acceleration", **_POS)
+    f_a: float = param(300.0, "Hz", "first-order low-pass of the motor acceleration", **_POS)
     # --- friction-parameter uncertainty Y(w)'(u_pc + u_pv), (43)-(44) ---
-    k_p: float = _p(
+    k_p: float = param(
         0.002, "1", "adaptive PI gain k of u_pc (43), SI units of each element", **_NONNEG
     )
-    rho_p1: float = _p(0.0, "N.m.s/rad", "robust bound on the viscous-parameter error", **_NONNEG)
-    rho_p2: float = _p(0.0, "N.m", "robust bound on the Coulomb-parameter error", **_NONNEG)
-    rho_p3: float = _p(0.0, "N.m", "robust bound on the Stribeck-level error", **_NONNEG)
-    rho_p4: float = _p(0.0, "s2/rad2", "robust bound on the Stribeck-shape error", **_NONNEG)
-    eps_p1: float = _p(0.05, "rad2/s2", "boundary layer of u_pv1 (on Y_1 r)", **_POS)
-    eps_p2: float = _p(0.05, "rad/s", "boundary layer of u_pv2 (on Y_2 r)", **_POS)
-    eps_p3: float = _p(0.05, "rad/s", "boundary layer of u_pv3 (on Y_3 r)", **_POS)
-    eps_p4: float = _p(0.05, "N.m.rad3/s3", "boundary layer of u_pv4 (on Y_4 r)", **_POS)
+    rho_p1: float = param(
+        0.0, "N.m.s/rad", "robust bound on the viscous-parameter error", **_NONNEG
+    )
+    rho_p2: float = param(0.0, "N.m", "robust bound on the Coulomb-parameter error", **_NONNEG)
+    rho_p3: float = param(0.0, "N.m", "robust bound on the Stribeck-level error", **_NONNEG)
+    rho_p4: float = param(0.0, "s2/rad2", "robust bound on the Stribeck-shape error", **_NONNEG)
+    eps_p1: float = param(0.05, "rad2/s2", "boundary layer of u_pv1 (on Y_1 r)", **_POS)
+    eps_p2: float = param(0.05, "rad/s", "boundary layer of u_pv2 (on Y_2 r)", **_POS)
+    eps_p3: float = param(0.05, "rad/s", "boundary layer of u_pv3 (on Y_3 r)", **_POS)
+    eps_p4: float = param(0.05, "N.m.rad3/s3", "boundary layer of u_pv4 (on Y_4 r)", **_POS)
     # --- non-parametric uncertainty u_u (42) ---
-    rho_f: float = _p(0.002, "N.m", "robust bound rho of u_u (42)", **_NONNEG)
-    eps_f: float = _p(0.05, "rad/s", "boundary layer of u_u (on r)", **_POS)
+    rho_f: float = param(0.002, "N.m", "robust bound rho of u_u (42)", **_NONNEG)
+    eps_f: float = param(0.05, "rad/s", "boundary layer of u_u (on r)", **_POS)
     # --- coupling of lower joints u_jc + u_jv (45)-(46), one pair per lower joint ---
-    k2: float = _p(0.02, "N.m.s/rad", "proportional gain k2 of u_jc (45), on r", **_NONNEG)
-    k2i: float = _p(
+    k2: float = param(0.02, "N.m.s/rad", "proportional gain k2 of u_jc (45), on r", **_NONNEG)
+    k2i: float = param(
         0.4, "N.m/rad", "integral gain of u_jc (45), on int r dt (paper: k2^2)", **_NONNEG
     )
-    rho_D1: float = _p(0.001, "N.m", "robust bound of u_jv1 (46)", **_NONNEG)
-    rho_D2: float = _p(0.0, "N.m", "robust bound of u_jv2 (46)", **_NONNEG)
-    eps_D1: float = _p(0.002, "N.m", "boundary layer of u_jv1 (on k2 r)", **_POS)
-    eps_D2: float = _p(0.002, "N.m", "boundary layer of u_jv2 (on k2 r)", **_POS)
-    adapt_max: float = _p(0.02, "N.m", "clamp of every adaptive (integral) torque", **_NONNEG)
+    rho_D1: float = param(0.001, "N.m", "robust bound of u_jv1 (46)", **_NONNEG)
+    rho_D2: float = param(0.0, "N.m", "robust bound of u_jv2 (46)", **_NONNEG)
+    eps_D1: float = param(0.002, "N.m", "boundary layer of u_jv1 (on k2 r)", **_POS)
+    eps_D2: float = param(0.002, "N.m", "boundary layer of u_jv2 (on k2 r)", **_POS)
+    adapt_max: float = param(0.02, "N.m", "clamp of every adaptive (integral) torque", **_NONNEG)
     # --- signal conditioning ---
-    f_tau_lp: float = _p(3.0, "Hz", "first-order low-pass of the fed-back torque tau_hat", **_POS)
-    f_v: float = _p(300.0, "Hz", "first-order low-pass of the differentiated angles", **_POS)
-    tau_max: float = _p(_ARM.tau_max, "N.m", "output clip (motor torque limit)", **_POS)
+    f_tau_lp: float = param(
+        3.0, "Hz", "first-order low-pass of the fed-back torque tau_hat", **_POS
+    )
+    f_v: float = param(300.0, "Hz", "first-order low-pass of the differentiated angles", **_POS)
+    tau_max: float = param(_ARM.tau_max, "N.m", "output clip (motor torque limit)", **_POS)
 
     def validate(self) -> ControllerParams:
         """Check every field against its range; raise :class:`ParameterError` naming it.
 
         Returns ``self`` so that ``ControllerParams(...).validate()`` chains.
         """
-        _validate_fields(self, _INT_FIELDS)
+        validate_fields(self, _INT_FIELDS)
         for bad in ("f_tau_lp", "f_v", "f_a"):
             if getattr(self, bad) < 0.5 / self.h:
                 continue

@@ -81,7 +81,7 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from mrm_cosim.params import ArmParams, ParameterError, _p, _validate_fields
+from mrm_cosim.params import ArmParams, ParameterError, param, validate_fields
 
 _ARM = ArmParams()
 
@@ -107,7 +107,7 @@ NONNEG = dict(lo=0.0, lo_open=False)
 
 
 def _i(default: int, desc: str) -> Any:
-    return _p(default, "1", desc)
+    return param(default, "1", desc)
 
 
 @dataclass(frozen=True)
@@ -125,41 +125,41 @@ class EstimatorParams:
     )
     robust: int = _i(1, "1: robust branch of the AREKF/RARKF enabled; 0: never taken (= Kalman)")
     # --- harmonic drive compliance (MODEL.md section 2), defaults = reference joint
-    gamma: float = _p(_ARM.gamma, "1", "harmonic-drive reduction ratio", lo=1.0, lo_open=False)
-    k_f0: float = _p(_ARM.k_f0, "N.m/rad", "flexspline stiffness at zero torque", **POS)
-    c_f: float = _p(_ARM.c_f, "1/(N.m)", "flexspline stiffening", **POS)
-    k_w0: float = _p(_ARM.k_w0, "N.m/rad", "wave-generator stiffness at zero torque", **POS)
-    c_w: float = _p(_ARM.c_w, "1/(N.m)", "wave-generator stiffening", **POS)
+    gamma: float = param(_ARM.gamma, "1", "harmonic-drive reduction ratio", lo=1.0, lo_open=False)
+    k_f0: float = param(_ARM.k_f0, "N.m/rad", "flexspline stiffness at zero torque", **POS)
+    c_f: float = param(_ARM.c_f, "1/(N.m)", "flexspline stiffening", **POS)
+    k_w0: float = param(_ARM.k_w0, "N.m/rad", "wave-generator stiffness at zero torque", **POS)
+    c_w: float = param(_ARM.c_w, "1/(N.m)", "wave-generator stiffening", **POS)
     # --- kinematic-error model e_ke = A_ke sin(2 theta + phi_ke) (method 5 only)
-    A_ke: float = _p(_ARM.A_ke, "rad", "kinematic error amplitude, link side", **NONNEG)
-    phi_ke: float = _p(_ARM.phi_ke, "rad", "kinematic error phase")
-    h_s: float = _p(_ARM.h_s, "s", "sample period", **POS)
+    A_ke: float = param(_ARM.A_ke, "rad", "kinematic error amplitude, link side", **NONNEG)
+    phi_ke: float = param(_ARM.phi_ke, "rad", "kinematic error phase")
+    h_s: float = param(_ARM.h_s, "s", "sample period", **POS)
     # --- Kalman / AREKF / RARKF (methods 2, 3, 4), MODEL.md section 6
-    W: float = _p(
+    W: float = param(
         1e-7, "N.m2", "process-noise variance of the torque random walk, per sample", **POS
     )
-    V: float = _p(0.032, "N.m2", "measurement-noise variance of tau_meas", **POS)
-    rho: float = _p(
+    V: float = param(0.032, "N.m2", "measurement-noise variance of tau_meas", **POS)
+    rho: float = param(
         0.3, "1", "forgetting factor of the observed innovation variance Sbar", **NONNEG
     )
-    sigma: float = _p(2.5, "1/A", "redundancy scale: beta = (sigma i)^2 if > 1 else 1", **NONNEG)
+    sigma: float = param(2.5, "1/A", "redundancy scale: beta = (sigma i)^2 if > 1 else 1", **NONNEG)
     # --- second-order low-pass w^2 / (s^2 + 2 zeta w s + w^2), ZOH (method 1)
-    omega: float = _p(2.0 * math.pi * 50.0, "rad/s", "low-pass natural frequency", **POS)
-    zeta: float = _p(12.0, "1", "low-pass damping ratio", **POS)
+    omega: float = param(2.0 * math.pi * 50.0, "rad/s", "low-pass natural frequency", **POS)
+    zeta: float = param(12.0, "1", "low-pass damping ratio", **POS)
     # --- method 5: RARKF on the compensated torsion, plus RLS refinement of the ripple
-    W5: float = _p(3e-5, "N.m2", "method 5: process-noise variance per sample", **POS)
-    V5: float = _p(5e-4, "N.m2", "method 5: measurement-noise variance", **POS)
-    rho5: float = _p(30.0, "1", "method 5: forgetting factor of Sbar", **NONNEG)
-    sigma5: float = _p(5.0, "1/A", "method 5: redundancy scale", **NONNEG)
+    W5: float = param(3e-5, "N.m2", "method 5: process-noise variance per sample", **POS)
+    V5: float = param(5e-4, "N.m2", "method 5: measurement-noise variance", **POS)
+    rho5: float = param(30.0, "1", "method 5: forgetting factor of Sbar", **NONNEG)
+    sigma5: float = param(5.0, "1/A", "method 5: redundancy scale", **NONNEG)
     ke_adapt: int = _i(
         1,
         "method 5: 1 = refine the ripple coefficients by recursive least "
         "squares, 0 = use the A_ke, phi_ke model only",
     )
-    ke_lambda: float = _p(
+    ke_lambda: float = param(
         0.9999, "1", "method 5: RLS forgetting factor", lo=0.0, hi=1.0, lo_open=True, hi_open=False
     )
-    ke_p0: float = _p(1.0, "1", "method 5: initial RLS covariance (normalised)", **POS)
+    ke_p0: float = param(1.0, "1", "method 5: initial RLS covariance (normalised)", **POS)
 
     def validate(self) -> EstimatorParams:
         """Raise :class:`~mrm_cosim.params.ParameterError` naming the first bad field.
@@ -179,7 +179,7 @@ class EstimatorParams:
                     f"parameter {name} = {v!r} is outside its allowed values "
                     f"{{{', '.join(str(a) for a in allowed)}}}"
                 )
-        _validate_fields(self)
+        validate_fields(self)
         if self.omega * self.h_s >= math.pi:
             raise ParameterError(
                 f"parameter omega = {self.omega!r} is outside its allowed range"
