@@ -28,6 +28,22 @@ def test_declares_ports_and_every_parameter(plant_fmu):
         assert p.name in names, p.name
         assert names[p.name].causality == p.causality
     assert names["q_1"].unit == "rad" and names["tau_f_2"].unit == "N.m"
+    from mrm_cosim.plant.dynamics import N_COARSE, N_SUB
+
+    assert int(names["n_sub"].start) == N_SUB and int(names["n_coarse"].start) == N_COARSE
+
+
+def test_get_real_serves_outputs_and_parameters(plant_fmu):
+    """The adapter's fast output path, and pythonfmu's for everything else, in one call."""
+    s, vr = _slave(plant_fmu, "mixed", {"q0_1": 0.2})
+    try:
+        got = s.getReal([vr["q_1"], vr["k_f0"], vr["tau_f_2"], vr["q0_1"], vr["q_1"]])
+        assert got[0] == got[4] == 0.2 and got[1] == 2500.0 and got[3] == 0.2
+        s.setReal([vr["tau_cmd_1"], vr["tau_cmd_2"]], [0.01, -0.02])
+        assert s.getReal([vr["tau_cmd_1"], vr["tau_cmd_2"]]) == [0.01, -0.02]
+    finally:
+        s.terminate()
+        s.freeInstance()
 
 
 def _slave(path, name, start=None):
