@@ -12,7 +12,7 @@ import pytest
 
 from mrm_cosim.diagnosis.diagnose import diagnose
 from mrm_cosim.diagnosis.improve import fit_effects, improve, load_model, save_model
-from mrm_cosim.diagnosis.residuals import estimate_signals, residuals
+from mrm_cosim.diagnosis.residuals import estimate_signals, noise_level, residuals
 from mrm_cosim.diagnosis.synth import effect_values, synthesize, write_measurements
 from mrm_cosim.params import EFFECT_NAMES, ArmParams, Effects, ParameterError
 
@@ -146,3 +146,56 @@ def test_cli_refuses_bad_input_in_one_line(tmp_path, nominal, args, match):
     assert match in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_residuals_at_samples_equal_the_full_residuals(nominal):
+    sig = estimate_signals(nominal)
+    idx = np.arange(60, len(sig.t) - 60, 10)
+    for band in (0.0, 1e-3):
+        full = residuals(sig, ArmParams(), speed_band=band)[idx]
+        part = residuals(sig, ArmParams(), speed_band=band, at=idx)
+        np.testing.assert_allclose(part, full, rtol=1e-9, atol=1e-12 * np.abs(full).max())
+
+
+def test_speed_band_leaves_the_true_stribeck_model_only_noise():
+    """With unquantized encoders the true model's banded motor rows are a small fraction of the
+    sensor noise (the plain equation error leaves reversal artefacts above it)."""
+    d = synthesize(["stribeck"], seed=1, duration=DUR)
+    exact = dict(d)
+    for i in (1, 2):
+        exact[f"theta_meas_{i}"], exact[f"q_meas_{i}"] = d[f"theta_{i}"], d[f"q_{i}"]
+    sig = estimate_signals(exact)
+    idx = np.arange(2000, len(sig.t) - 60, 10)  # after the 1 s ramp from rest
+    arm, true = ArmParams(), Effects(**effect_values("stribeck")[0])
+    noise = noise_level(d, arm, true, idx, realizations=2, speed_band=1e-3)[2:4]
+    plain = residuals(sig, arm, true)[idx, 2:4].std(axis=0) / noise
+    banded = residuals(sig, arm, true, speed_band=1e-3, at=idx)[:, 2:4].std(axis=0) / noise
+    nominal = residuals(sig, arm, Effects(), speed_band=1e-3, at=idx)[:, 2:4].std(axis=0) / noise
+    assert np.all(plain > 1.0) and plain.max() > 3.0, plain  # measured 1.2, 4.7
+    assert np.all(banded < 0.25), banded  # measured 0.15, 0.15
+    assert np.all(nominal > 1.0), nominal  # the missing Stribeck excess still shows: 1.2, 3.2
+
+
+def test_noise_level_with_several_offsets_is_stable(nominal):
+    """One quantization offset gives a rough noise level (it sets the error pattern of a slow
+    signal); the average over eight is stable against the draw."""
+    idx = np.arange(60, len(nominal["time"]) - 60, 10)
+    arm = ArmParams()
+    one = noise_level(nominal, arm, None, idx)
+    np.testing.assert_array_equal(one, noise_level(nominal, arm, None, idx, realizations=1))
+    singles = np.array([noise_level(nominal, arm, None, idx, seed=s)[:2] for s in range(4)])
+    a = noise_level(nominal, arm, None, idx, realizations=8)[:2]
+    b = noise_level(nominal, arm, None, idx, seed=100, realizations=8)[:2]
+    spread_8 = np.abs(a**2 / b**2 - 1)
+    spread_1 = singles.max(axis=0) ** 2 / singles.min(axis=0) ** 2 - 1
+    # measured: eight 0.24, 0.002; single offsets up to 8.9, 2.3
+    assert np.all(spread_8 < 0.4) and np.all(spread_8 < 0.25 * spread_1), (spread_8, spread_1)
+
+
+def test_improve_stribeck_right_effect_cuts_the_error_wrong_one_does_not():
+    """Stribeck acts near reversals, where the plain equation error held reversal artefacts
+    even for the true model (it gave 0.47-0.58 at best on 60 s files)."""
+    d = synthesize(["stribeck"], seed=3, duration=DUR)  # 0.89 (seeds 1, 2, 5: 0.69-0.79 on 30 s)
+    right = improve(d, ["stribeck"])
+    assert right["reduction"] >= 0.7
+    assert improve(d, ["payload"])["reduction"] < 0.1

@@ -163,10 +163,16 @@ def backlash(ctx: Context) -> list[Variant]:
     return out
 
 
+#: harmonics of the motor angle tried for the periodic classes (kinematic error on the
+#: transmission, cogging on the motor): every order up to ``compare``'s 40, so that a harmonic
+#: the plant's own forms do not use (5 or 7 per revolution, say) is not taken for another class
+HARMONICS = tuple(range(1, 41))
+
+
 def kinematic_error(ctx: Context) -> list[Variant]:
     out = []
     th = ctx.sig.x[:, 2:4]
-    for n in (1, 2, 3, 4, 6, 8):
+    for n in HARMONICS:
         cols, names = [], []
         for j in range(2):
             s, c = np.sin(n * th[:, j]), np.cos(n * th[:, j])
@@ -206,7 +212,7 @@ def cogging(ctx: Context) -> list[Variant]:
     out = []
     th = ctx.sig.x[:, 2:4]
     n_s = len(th)
-    for n in (1, 2, 3, 4, 5, 6, 8, 9, 10, 12, 16, 18, 20, 24, 30, 36):
+    for n in HARMONICS:
         cols, names = [], []
         for j in range(2):
             cols.append(_motor(n_s, j, np.sin(n * th[:, j])))

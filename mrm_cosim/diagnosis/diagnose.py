@@ -298,7 +298,11 @@ def diagnose(data: dict[str, np.ndarray], arm: ArmParams | None = None,
         f, p, frac, beta, _ = _test(pr, design(exclude=name), cols, n_tests)
         final[name] = {"score": float(f), "p_value": p, "explained_fraction": float(frac),
                        "variant": v.label, "parameters": _params(v, beta)}
-    order = sorted(final, key=lambda k: -final[k]["score"])
+    # ranked by entry: the first pick has the most evidence on its own. (Ranking by the final
+    # conditional score put a small term first when an effect of another form than the
+    # candidates' is explained in part by several of them: each takes some of the main one's
+    # conditional score, none its own.)
+    order = [name for name, _, _ in chosen]
     cands = []
     for name in pr.variants:
         if name in unident:
@@ -311,8 +315,8 @@ def diagnose(data: dict[str, np.ndarray], arm: ArmParams | None = None,
         if name in final:
             c["conditional"] = final[name]
         cands.append(c)
-    cands.sort(key=lambda c: (not c.get("missing", False),
-                              -(final.get(c["effect"], {}).get("score", 0.0)),
+    rank = {name: i for i, name in enumerate(order)}
+    cands.sort(key=lambda c: (not c.get("missing", False), rank.get(c["effect"], 0),
                               -c["score"]))
     rss_base, _ = _rss(pr.y, pr.base)
     rss_all, _ = _rss(pr.y, design()) if chosen else (rss_base, None)

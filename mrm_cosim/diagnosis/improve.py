@@ -6,8 +6,17 @@ is a plant model: :func:`save_model` writes it, the FMU takes the same parameter
 error reported before and after is computed on the held-out part, with the weights of the
 training part, so that overfitting cannot look like success: the RMS of the weighted residuals
 *beyond what sensor noise explains* (per row, the residual variance minus the variance that
-sensor noise alone gives, :func:`~mrm_cosim.diagnosis.residuals.noise_level`, floored at 0).
-The total RMS, noise included, is reported beside it (``total_before``, ``total_after``).
+sensor noise alone gives, :func:`~mrm_cosim.diagnosis.residuals.noise_level` averaged over
+:data:`NOISE_REALIZATIONS` quantization offsets, floored at 0). The total RMS, noise included,
+is reported beside it (``total_before``, ``total_after``).
+
+Fit and error use the motor rows in their reversal-aware form (``speed_band``,
+:func:`~mrm_cosim.diagnosis.residuals.band_motor_rows`): filtered consistently with the
+acceleration estimate, and with the friction's sign taken as unknown where the estimated speed
+is within :data:`~mrm_cosim.diagnosis.residuals.SPEED_BAND` of zero. With the plain equation
+error even the true Stribeck model kept 0.42-0.53 of the reference model's held-out error
+(reversal artefacts, exactly where Stribeck friction acts; on synthetic 60 s files, seeds 1-2);
+now it keeps 0.03-0.14, and the other effects' figures did not fall.
 
 Friction effects re-fit the nominal Coulomb and viscous levels with them (a friction that
 varies with position or time also moves its mean level); the others fit their own parameters.
@@ -29,6 +38,7 @@ from mrm_cosim.diagnosis.candidates import CANDIDATES, make_context
 from mrm_cosim.diagnosis.diagnose import DECIMATE
 from mrm_cosim.diagnosis.residuals import (
     SMOOTH_WINDOW,
+    SPEED_BAND,
     estimate_signals,
     noise_level,
     residuals,
@@ -37,6 +47,8 @@ from mrm_cosim.diagnosis.residuals import (
 from mrm_cosim.params import EFFECT_NAMES, ArmParams, Effects, ParameterError
 
 TRAIN_FRACTION = 0.7
+#: offsets and draws averaged for the held-out error's sensor-noise level
+NOISE_REALIZATIONS = 8
 
 
 @dataclass
@@ -76,7 +88,8 @@ class _Problem:
     """Weighted, decimated residuals of a time slice of the file, for a parameter vector."""
 
     def __init__(self, data, arm: ArmParams, effects: Effects, lo: int, hi: int,
-                 scale: np.ndarray | None = None) -> None:
+                 scale: np.ndarray | None = None, speed_band: float = SPEED_BAND,
+                 realizations: int = NOISE_REALIZATIONS) -> None:
         part = {k: np.asarray(v)[lo:hi] for k, v in data.items()}
         part["time"] = part["time"] - part["time"][0] + data["time"][lo]
         self.sig = estimate_signals(part)
@@ -84,11 +97,13 @@ class _Problem:
         n = len(self.sig.t)
         # all samples, reversals included: the low-speed effects (Stribeck) live there
         self.idx = np.arange(SMOOTH_WINDOW, n - SMOOTH_WINDOW, DECIMATE)
-        self.noise = noise_level(part, arm, effects, self.idx)
+        self.band = speed_band
+        self.noise = noise_level(part, arm, effects, self.idx, realizations=realizations,
+                                 speed_band=speed_band)
         self.scale = self.noise if scale is None else scale
 
     def vector(self, arm: ArmParams, effects: Effects) -> np.ndarray:
-        r = residuals(self.sig, arm, effects)[self.idx] / self.scale
+        r = residuals(self.sig, arm, effects, speed_band=self.band, at=self.idx) / self.scale
         r = r - r.mean(axis=0)  # offsets (sensor biases) are not what an effect explains
         return r.ravel()
 
@@ -266,8 +281,10 @@ def fit_effects(data: dict[str, np.ndarray], effects_to_add: list[str],
         "split": {"train_samples": cut, "test_samples": n - cut,
                   "train_fraction": train_fraction},
         "error_definition": "held-out RMS of the equation-error residuals (link, motor, "
-                            "current rows; each in units of its noise level) beyond the part "
-                            "that sensor noise explains",
+                            "current rows; each in units of its noise level; motor rows "
+                            "filtered consistently with the acceleration estimate and with the "
+                            "friction's sign unknown within SPEED_BAND of zero speed) beyond "
+                            "the part that sensor noise explains",
         "model": {"arm": {"m_p": new_arm.m_p},
                   "effects": {f.name: getattr(new_eff, f.name) for f in fields(Effects)
                               if getattr(new_eff, f.name) != getattr(Effects(), f.name)}},

@@ -82,8 +82,13 @@ def trajectory(t: np.ndarray, seed: int) -> np.ndarray:
 
 def synthesize(effects: list[str] | None = None, amplitude: float = 1.0, seed: int = 0,
                duration: float = 60.0, arm: ArmParams | None = None,
-               extra: dict[str, float] | None = None) -> dict[str, np.ndarray]:
-    """Run the closed-loop experiment; returns the measurement columns plus the true signals."""
+               extra: dict[str, float] | None = None, stepper=None) -> dict[str, np.ndarray]:
+    """Run the closed-loop experiment; returns the measurement columns plus the true signals.
+
+    ``stepper`` (optional) builds the plant from ``(arm, effects)`` instead of
+    :class:`~mrm_cosim.plant.stepper.PlantStepper` (``advance`` and ``outputs`` as there): the
+    alternative-form data of :mod:`~mrm_cosim.diagnosis.alien` are made this way.
+    """
     arm = (arm or ArmParams()).replace(seed=float(seed))
     fields: dict[str, float] = {}
     m_p = arm.m_p
@@ -94,7 +99,7 @@ def synthesize(effects: list[str] | None = None, amplitude: float = 1.0, seed: i
     fields.update(extra or {})
     arm = arm.replace(m_p=m_p).validate()
     eff = Effects(**fields).validate()
-    st = PlantStepper(arm, eff, np.zeros(10))
+    st = PlantStepper(arm, eff, np.zeros(10)) if stepper is None else stepper(arm, eff)
     n = int(round(duration / arm.h_s)) + 1
     t = np.arange(n) * arm.h_s
     qd = trajectory(t, seed)
