@@ -26,7 +26,7 @@ test: setup  ## lint and the test suite (what CI runs)
 	$(VENV)/bin/ruff check mrm_cosim fmus tests benchmarks
 	$(PY) -m pytest -q
 
-bench: setup  ## speed and accuracy figures (not part of the tests; about 30 minutes)
+bench: setup  ## speed and accuracy figures (not part of the tests; about an hour)
 	$(PY) benchmarks/plant_speed.py
 	$(PY) benchmarks/convergence.py
 	$(PY) benchmarks/estimator_accuracy.py --closed-loop 80
@@ -34,6 +34,7 @@ bench: setup  ## speed and accuracy figures (not part of the tests; about 30 min
 	$(PY) benchmarks/paper_experiment.py --out out/bench_figures
 	$(PY) benchmarks/cosim_speed.py
 	$(PY) benchmarks/diagnosis_table.py --improve
+	$(PY) benchmarks/diagnosis_alien.py
 
 clean:
 	rm -rf build out .pytest_cache
