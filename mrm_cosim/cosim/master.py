@@ -344,30 +344,10 @@ class _Instance:
                 get()
                 pub(vals)
 
-        # Jacobi: set the inputs from the values of the last point and step, in one call (the
-        # published values only change after every due instance has stepped)
-        if g_i is None:
-            if g_r is None:
-                def pre_step(vals, t):  # noqa: ARG001
-                    st = do(c, t, hh, 1)
-                    if st > 1:
-                        check(st, "fmi2DoStep", t)
-            else:
-                def pre_step(vals, t):
-                    buf_in_r[:n_in_r] = g_r(vals)
-                    st = set_r(c, vr_in_r, n_in_r, buf_in_r)
-                    if st > 1:
-                        check(st, "fmi2SetReal")
-                    st = do(c, t, hh, 1)
-                    if st > 1:
-                        check(st, "fmi2DoStep", t)
-        else:
-            def pre_step(vals, t):
-                pre(vals)
-                step(t)
-
+        # set the inputs and step in one call (Jacobi: the published values only change after
+        # every due instance has stepped); Gauss-Seidel then reads and publishes at once
         if g_r is not None and g_i is None:
-            def step_get(vals, t):
+            def pre_step(vals, t):
                 buf_in_r[:n_in_r] = g_r(vals)
                 st = set_r(c, vr_in_r, n_in_r, buf_in_r)
                 if st > 1:
@@ -375,12 +355,14 @@ class _Instance:
                 st = do(c, t, hh, 1)
                 if st > 1:
                     check(st, "fmi2DoStep", t)
-                get_pub(vals)
         else:
-            def step_get(vals, t):
+            def pre_step(vals, t):
                 pre(vals)
                 step(t)
-                get_pub(vals)
+
+        def step_get(vals, t):
+            pre_step(vals, t)
+            get_pub(vals)
 
         self._pre, self._get, self._pub = pre, get, pub
         self.pre, self.step, self.get_pub, self.fused = pre, step, get_pub, step_get
