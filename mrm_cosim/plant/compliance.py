@@ -19,12 +19,12 @@ import math
 import numba as nb
 import numpy as np
 
-from mrm_cosim.plant._jit import FAST
+from mrm_cosim.plant._jit import FAST, HOT
 
 _ATAN3 = math.atan(3.0)
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def phi_f(tau: float, k_f0: float, c_f: float) -> float:
     """Flexspline torsion (link side) for a flexspline torque, MODEL.md section 2."""
     a = abs(tau)
@@ -35,7 +35,7 @@ def phi_f(tau: float, k_f0: float, c_f: float) -> float:
     return v if tau > 0 else -v
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def dphi_f(tau: float, k_f0: float, c_f: float) -> float:
     a = abs(tau)
     if a <= 3.0 / c_f:
@@ -43,59 +43,79 @@ def dphi_f(tau: float, k_f0: float, c_f: float) -> float:
     return 1.0 / (10.0 * k_f0)
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def phi_w(tw: float, k_w0: float, c_w: float) -> float:
     """Wave-generator torsion (motor side) for a wave-generator torque, MODEL.md section 2."""
     v = -math.expm1(-c_w * abs(tw)) / (c_w * k_w0)
     return v if tw >= 0 else -v
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def phi(tau: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float) -> float:
     """Total link-side torsion ``phi_f(tau) + phi_w(tau/gamma)/gamma``."""
     return phi_f(tau, k_f0, c_f) + phi_w(tau / gamma, k_w0, c_w) / gamma
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def dphi(tau: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float) -> float:
     """Compliance ``d phi / d tau`` (rad/Nm, link side)."""
     return dphi_f(tau, k_f0, c_f) + math.exp(-c_w * abs(tau / gamma)) / (k_w0 * gamma * gamma)
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def phi_eff(tau: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float,
             scale: float, c3: float) -> float:
     """``phi`` with the ``stiffness`` effect: ``phi(tau) / scale + c3 tau^3``."""
     return phi(tau, gamma, k_f0, c_f, k_w0, c_w) / scale + c3 * tau * tau * tau
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def dphi_eff(tau: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float,
              scale: float, c3: float) -> float:
     return dphi(tau, gamma, k_f0, c_f, k_w0, c_w) / scale + 3.0 * c3 * tau * tau
 
 
-@nb.njit(cache=True, fastmath=FAST)
-def _phi_dphi_eff(tau: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float,
-                  scale: float, c3: float) -> tuple[float, float]:
-    """:func:`phi_eff` and :func:`dphi_eff` at ``tau >= 0`` in one pass (one ``expm1`` serves
-    both wave-generator terms; the Newton loop of :func:`phi_inv` spends most of the plant's
-    right-hand side here)."""
-    ctau = c_f * tau
-    if tau <= 3.0 / c_f:
-        pf = math.atan(ctau) / (c_f * k_f0)
-        dpf = 1.0 / (k_f0 * (1.0 + ctau * ctau))
+@nb.njit(**HOT, inline="always")
+def _Consts(gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float, scale: float,
+            c3: float) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """``(c_f, tau_L, 1/(c_f k_f0 s), 1/(k_f0 s), c_w/gamma, 1/(c_w k_w0 gamma s),
+    1/(k_w0 gamma^2 s), c3, tau_L/(10 k_f0 s) - atan(3)/(c_f k_f0 s))`` with ``s = scale``.
+
+    Computed once per inversion so that the Newton loop multiplies instead of divides: the
+    divisions were on its critical path (each ~13 cycles of latency).
+    """
+    inv_s = 1.0 / scale
+    a_f = inv_s / (c_f * k_f0)
+    b_f = inv_s / k_f0
+    tau_l = 3.0 / c_f
+    return (c_f, tau_l, a_f, b_f, c_w / gamma, inv_s / (c_w * k_w0 * gamma),
+            inv_s / (k_w0 * gamma * gamma), c3, _ATAN3 * a_f - 0.1 * b_f * tau_l)
+
+
+@nb.njit(**HOT, inline="always")
+def _phi_d2(tau: float, k: tuple) -> tuple[float, float, float]:
+    """``phi_eff``, ``phi_eff'`` and ``phi_eff''`` at ``tau >= 0`` for the constants ``k`` of
+    :func:`_Consts` (one ``atan`` and one ``expm1``; the Newton loop of :func:`phi_inv_d`
+    spends most of the plant's right-hand side here)."""
+    c_f, tau_l, a_f, b_f, cw_g, a_w, b_w, c3, off = k
+    if tau <= tau_l:
+        ctau = c_f * tau
+        r = 1.0 / (1.0 + ctau * ctau)
+        pf = math.atan(ctau) * a_f
+        dpf = b_f * r
+        d2pf = -2.0 * c_f * ctau * dpf * r
     else:
-        pf = _ATAN3 / (c_f * k_f0) + (tau - 3.0 / c_f) / (10.0 * k_f0)
-        dpf = 1.0 / (10.0 * k_f0)
-    em1 = math.expm1(-c_w * tau / gamma)
-    ph = pf - em1 / (c_w * k_w0 * gamma)
-    dph = dpf + (1.0 + em1) / (k_w0 * gamma * gamma)
+        pf = off + 0.1 * b_f * tau
+        dpf = 0.1 * b_f
+        d2pf = 0.0
+    em1 = math.expm1(-cw_g * tau)
+    ew = (1.0 + em1) * b_w
     t2 = tau * tau
-    return ph / scale + c3 * t2 * tau, dph / scale + 3.0 * c3 * t2
+    return (pf - em1 * a_w + c3 * t2 * tau, dpf + ew + 3.0 * c3 * t2,
+            d2pf - cw_g * ew + 6.0 * c3 * tau)
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def _phi_f_inv(y: float, k_f0: float, c_f: float) -> float:
     """Exact inverse of :func:`phi_f` for ``y >= 0``."""
     a = _ATAN3 / (c_f * k_f0)
@@ -104,38 +124,43 @@ def _phi_f_inv(y: float, k_f0: float, c_f: float) -> float:
     return 3.0 / c_f + 10.0 * k_f0 * (y - a)
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def phi_inv_d(dtheta: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float,
-              scale: float = 1.0, c3: float = 0.0, guess: float = 0.0) -> tuple[float, float]:
+              scale: float = 1.0, c3: float = 0.0, guess: float = 0.0
+              ) -> tuple[float, float, float]:
     """Transmitted torque for a link-side torsion, solving ``phi_eff(tau) = dtheta``, and the
-    compliance ``phi_eff'`` at the last iterate (rad/Nm; the plant extrapolates its next start
-    with it, see ``dynamics.rhs``).
+    compliance ``phi_eff'`` and its derivative ``phi_eff''`` at the last iterate (rad/Nm,
+    rad/Nm^2; the plant extrapolates its next start with them, see ``dynamics.rhs``).
 
     Safeguarded Newton on ``|dtheta|`` (``phi`` is odd) inside a bracket that always holds the
     root (``phi_eff(tau) >= (tau - tau_L) / (10 k_f0 scale)`` gives its upper end); a step that
     leaves the bracket is replaced by bisection. The start is one fixed-point pass through the
     exact flexspline inverse, which leaves 1-3 Newton steps, unless ``guess`` (a nearby
-    solution, same sign as ``dtheta``; 0 for none) is given: the plant passes the torque of its
-    previous evaluation, which leaves one or two steps (rhs 1.0 -> 0.6 us measured). Newton
-    converges quadratically, so a step below 1e-7 relative leaves an error near 1e-14 relative:
-    it is the last one (MODEL.md asks 1e-12; ``tests/test_compliance.py`` checks the round trip).
+    solution, same sign as ``dtheta``; 0 for none) is given: the plant passes a second-order
+    extrapolation from its previous evaluation, which mostly leaves one step. Newton converges
+    quadratically: after a step ``s`` the error is about ``phi'' s^2 / (2 phi')``, and the step
+    whose predicted error is below 1e-13 relative is the last one (MODEL.md asks 1e-12;
+    ``tests/test_compliance.py`` checks the round trip).
     """
     y = abs(dtheta)
+    k = _Consts(gamma, k_f0, c_f, k_w0, c_w, scale, c3)
     if y == 0.0:
-        return 0.0, _phi_dphi_eff(0.0, gamma, k_f0, c_f, k_w0, c_w, scale, c3)[1]
+        _, d1, _ = _phi_d2(0.0, k)
+        return 0.0, d1, 0.0
     lo = 0.0
     hi = 3.0 / c_f + 10.0 * k_f0 * scale * y
-    ys = y * scale
     if guess * dtheta > 0.0:
         x = abs(guess)
     else:
+        ys = y * scale
         x = _phi_f_inv(ys, k_f0, c_f)
         x = _phi_f_inv(max(ys - phi_w(x / gamma, k_w0, c_w) / gamma, 0.0), k_f0, c_f)
     if x > hi:
         x = hi
     df = 1.0
+    d2 = 0.0
     for _ in range(200):
-        f, df = _phi_dphi_eff(x, gamma, k_f0, c_f, k_w0, c_w, scale, c3)
+        f, df, d2 = _phi_d2(x, k)
         r = f - y
         if r == 0.0:
             break
@@ -144,16 +169,20 @@ def phi_inv_d(dtheta: float, gamma: float, k_f0: float, c_f: float, k_w0: float,
         else:
             lo = x
         xn = x - r / df
-        if abs(xn - x) <= 1e-7 * abs(x) and lo <= xn <= hi:
+        st = xn - x
+        # Newton's next error is ~ phi''/(2 phi') st^2: stop when that is below 1e-13 relative
+        if st * st * abs(d2) <= 2e-13 * df * abs(xn) and lo <= xn <= hi:
             x = xn
             break
         if not (lo < xn < hi):
             xn = 0.5 * (lo + hi)
         x = xn
-    return (x if dtheta > 0 else -x), df
+    if dtheta > 0:
+        return x, df, d2
+    return -x, df, -d2
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def phi_inv(dtheta: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float,
             scale: float = 1.0, c3: float = 0.0, guess: float = 0.0) -> float:
     """Transmitted torque for a link-side torsion: solve ``phi_eff(tau) = dtheta`` (see

@@ -10,7 +10,7 @@ block ``M(q) q_ddot = (F1 - F4, F2)``; then ``theta2_ddot = F4 / I_m2 - q1_ddot`
 
 Integration: classical RK4 with the motor torque held over the sample period ``h_s`` and
 ``n_sub`` equal sub-steps inside it (default :data:`N_SUB`), or ``n_coarse`` (:data:`N_COARSE`)
-in samples where no motor comes near zero speed (:func:`sample_step`); both chosen by the
+in samples where no motor comes near zero speed (:func:`step_ws`); both chosen by the
 convergence study in ``benchmarks/convergence.py`` (README "Integrator").
 """
 
@@ -22,20 +22,20 @@ import numba as nb
 import numpy as np
 
 from mrm_cosim.plant import _index as K
-from mrm_cosim.plant._jit import FAST
+from mrm_cosim.plant._jit import FAST, HOT
 from mrm_cosim.plant.compliance import phi_inv_d
 from mrm_cosim.plant.effects import dahl_rate, dead_zone, friction_total
 
 N_STATE = 10
 #: floats of the compliance warm start carried between right-hand-side calls (see :func:`rhs`)
-N_HINT = 6
+N_HINT = 8
 #: RK4 sub-steps per sample period (0.1 ms at h_s = 1 ms), from the convergence study.
 N_SUB = 10
-#: sub-steps per sample when both motors are clear of zero speed (see :func:`sample_step`).
+#: sub-steps per sample when both motors are clear of zero speed (see :func:`step_ws`).
 N_COARSE = 3
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def kinematic_error(theta: float, p: np.ndarray, j: int) -> tuple[float, float]:
     """Transmission error ``e_ke(theta)`` (rad, link side) and ``d e_ke / d theta``.
 
@@ -54,7 +54,7 @@ def kinematic_error(theta: float, p: np.ndarray, j: int) -> tuple[float, float]:
     return e, de
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def transmission(x: np.ndarray, p: np.ndarray, j: int, guess: float = 0.0
                  ) -> tuple[float, float, float, float]:
     """Flexspline torque ``tau_f,j`` (Nm), torsion ``dtheta_j``, ``e_ke'(theta_j)`` and the
@@ -73,7 +73,7 @@ def transmission(x: np.ndarray, p: np.ndarray, j: int, guess: float = 0.0
     return tau * slope + x[8 + j], d, de, tau
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def transmission_warm(x: np.ndarray, p: np.ndarray, j: int, hint: np.ndarray
                       ) -> tuple[float, float, float]:
     """:func:`transmission` started from ``hint`` (see :func:`rhs`), which it updates;
@@ -86,17 +86,21 @@ def transmission_warm(x: np.ndarray, p: np.ndarray, j: int, hint: np.ndarray
     guess = hint[j]
     full = hint.size >= N_HINT
     if full and hint[4 + j] > 0.0:
-        guess += (dz - hint[2 + j]) / hint[4 + j]
-    tau, dphi = phi_inv_d(dz, gamma, p[K.P_k_f0], p[K.P_c_f], p[K.P_k_w0], p[K.P_c_w],
-                          p[K.P_stiff_scale_1 + j], p[K.P_stiff_c3_1 + j], guess)
+        # second-order inverse Taylor step from the last solution: tau(dz) about (dz0, tau0),
+        # tau' = 1/phi', tau'' = -phi''/phi'^3 (1.6 -> 1.1 Newton evaluations per call)
+        u = (dz - hint[2 + j]) / hint[4 + j]
+        guess += u - 0.5 * hint[6 + j] * u * u / hint[4 + j]
+    tau, dphi, d2phi = phi_inv_d(dz, gamma, p[K.P_k_f0], p[K.P_c_f], p[K.P_k_w0], p[K.P_c_w],
+                                 p[K.P_stiff_scale_1 + j], p[K.P_stiff_c3_1 + j], guess)
     hint[j] = tau
     if full:
         hint[2 + j] = dz
         hint[4 + j] = dphi
+        hint[6 + j] = d2phi
     return tau * slope + x[8 + j], d, de
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def link_terms(q2: float, qd1: float, qd2: float, q1: float, p: np.ndarray):
     """``M11, M12, M22, c1, c2, g1, g2`` of MODEL.md section 4."""
     m1, l1, lc1 = p[K.P_m1], p[K.P_l1], p[K.P_lc1]
@@ -109,18 +113,22 @@ def link_terms(q2: float, qd1: float, qd2: float, q1: float, p: np.ndarray):
     mu1 = m1 * lc1 + (ma2 + m2 + mp) * l1
     c = math.cos(q2)
     s = math.sin(q2)
+    # sin(q1 + q2) from the sines and cosines of q1 and q2 (LLVM fuses each pair into one
+    # sincos): one libm call fewer per right-hand side
+    s1 = math.sin(q1)
+    c1q = math.cos(q1)
+    s12 = s1 * c + c1q * s
     m11 = i1 + m1 * lc1 * lc1 + (ma2 + m2 + mp) * l1 * l1 + j2 + 2.0 * l1 * s2 * c
     m12 = j2 + l1 * s2 * c
     m22 = j2
     c1 = -l1 * s2 * s * (2.0 * qd1 * qd2 + qd2 * qd2)
     c2 = l1 * s2 * s * qd1 * qd1
-    s12 = math.sin(q1 + q2)
-    g1 = g * (mu1 * math.sin(q1) + s2 * s12)
+    g1 = g * (mu1 * s1 + s2 * s12)
     g2 = g * s2 * s12
     return m11, m12, m22, c1, c2, g1, g2
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def rhs(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, dx: np.ndarray,
         hint: np.ndarray) -> None:
     """Write ``dx/dt`` into ``dx`` for the motor torques ``tau_m`` (Nm, motor shaft, after
@@ -128,8 +136,8 @@ def rhs(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, dx: np.ndarra
 
     ``hint`` carries the compliance inversion's warm start between calls and is updated in
     place: the elastic torques of the previous call (2 floats) or, with :data:`N_HINT` floats,
-    also their torsions and compliances, from which the start is extrapolated to first order
-    (one Newton step fewer). It only changes the result at 1e-14.
+    also their torsions and the compliance and its derivative there, from which the start is
+    extrapolated to second order (one Newton step fewer). It only changes the result at 1e-14.
     """
     gamma = p[K.P_gamma]
     tf1 = tf2 = fm1 = fm2 = 0.0
@@ -172,15 +180,25 @@ def rhs(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, dx: np.ndarra
     dx[7] = fm2 / im2 - q1dd
 
 
-@nb.njit(cache=True, fastmath=FAST)
+#: rows of the integration work space (:func:`work_space`): k1, k2, k3, k4, stage state
+N_WORK = 5
+
+
+def work_space() -> np.ndarray:
+    """The scratch array that :func:`step_ws` needs (``N_WORK x N_STATE`` floats)."""
+    return np.empty((N_WORK, N_STATE))
+
+
+@nb.njit(**HOT)
 def _rk4_loop(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float, n_sub: int,
-              hint: np.ndarray, k1: np.ndarray) -> None:
-    """``n_sub`` RK4 sub-steps over ``h``; ``k1`` holds ``f(t, x)`` on entry (reused)."""
+              hint: np.ndarray, ws: np.ndarray) -> None:
+    """``n_sub`` RK4 sub-steps over ``h``; ``ws[0]`` holds ``f(t, x)`` on entry (reused)."""
     dt = h / n_sub
-    k2 = np.empty(N_STATE)
-    k3 = np.empty(N_STATE)
-    k4 = np.empty(N_STATE)
-    xt = np.empty(N_STATE)
+    k1 = ws[0]
+    k2 = ws[1]
+    k3 = ws[2]
+    k4 = ws[3]
+    xt = ws[4]
     for s in range(n_sub):
         ts = t + s * dt
         if s > 0:
@@ -202,26 +220,28 @@ def _rk4_loop(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: floa
 def rk4_step(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
              n_sub: int, hint: np.ndarray) -> None:
     """Advance ``x`` in place by ``h`` with ``n_sub`` RK4 sub-steps, ``tau_m`` held."""
-    k1 = np.empty(N_STATE)
-    rhs(t, x, tau_m, p, k1, hint)
-    _rk4_loop(t, x, tau_m, p, h, n_sub, hint, k1)
+    ws = np.empty((N_WORK, N_STATE))
+    rhs(t, x, tau_m, p, ws[0], hint)
+    _rk4_loop(t, x, tau_m, p, h, n_sub, hint, ws)
 
 
-@nb.njit(cache=True, fastmath=FAST)
-def sample_step(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
-                n_sub: int, n_coarse: int, hint: np.ndarray) -> int:
-    """Advance one sample period; returns the number of RK4 sub-steps taken.
+@nb.njit(**HOT)
+def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
+            n_sub: int, n_coarse: int, hint: np.ndarray, ws: np.ndarray) -> int:
+    """Advance one sample period; returns the number of RK4 sub-steps taken. ``ws`` is the
+    work space of :func:`work_space` (:func:`sample_step` allocates one).
 
     The only stiff term is the friction's ``tanh(w / eps_w)`` near zero motor speed (a pole of
     ``(f_c + f_s) / (eps_w gamma I_m)``, 7500 1/s here). When both motors stay clear of it for
-    the whole sample -- ``|w| > 1.5 |w_dot| h + 10 eps_w`` at its start, where ``sech^2`` is
-    below 1e-8 -- the arm is smooth and ``n_coarse`` sub-steps suffice; otherwise ``n_sub`` are
-    taken (``benchmarks/convergence.py``: worst 50 ms error 1.0e-7 rad with 10/3 as with 10/10,
+    the whole sample -- the speed extrapolated over 1.5 ``h`` from the sample's start neither
+    changes sign nor comes within ``10 eps_w`` of zero, where ``sech^2`` is below 1e-8 -- the
+    arm is smooth and ``n_coarse`` sub-steps suffice; otherwise ``n_sub`` are taken
+    (``benchmarks/convergence.py``: worst 50 ms error 1.0e-7 rad with 10/3 as with 10/10,
     tau_f 1.4e-4 Nm; 10/2 gives 3.6e-7 rad and 7.1e-4 Nm; a margin of ``2 |w_dot| h + 25 eps_w``
-    gave the same error with 30 % instead of 26 % fine samples on the speed benchmark's torque).
+    gave the same error with 30 % instead of 25 % fine samples on the speed benchmark's torque).
     ``n_coarse = 0`` always takes ``n_sub``.
     """
-    k1 = np.empty(N_STATE)
+    k1 = ws[0]
     rhs(t, x, tau_m, p, k1, hint)
     n = n_sub
     if 0 < n_coarse < n_sub:
@@ -229,12 +249,21 @@ def sample_step(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: fl
         margin = 10.0 * p[K.P_eps_w]
         smooth = True
         for j in range(2):
-            if abs(x[6 + j]) <= 1.5 * abs(k1[6 + j]) * h + margin * gamma:
+            w0 = x[6 + j]
+            w1 = w0 + 1.5 * k1[6 + j] * h
+            if w0 * w1 <= 0.0 or min(abs(w0), abs(w1)) <= margin * gamma:
                 smooth = False
         if smooth:
             n = n_coarse
-    _rk4_loop(t, x, tau_m, p, h, n, hint, k1)
+    _rk4_loop(t, x, tau_m, p, h, n, hint, ws)
     return n
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def sample_step(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
+                n_sub: int, n_coarse: int, hint: np.ndarray) -> int:
+    """:func:`step_ws` with a work space of its own (for callers outside the hot loop)."""
+    return step_ws(t, x, tau_m, p, h, n_sub, n_coarse, hint, np.empty((N_WORK, N_STATE)))
 
 
 @nb.njit(cache=True, fastmath=FAST)
@@ -248,7 +277,7 @@ def motor_torque(tau_cmd: np.ndarray, p: np.ndarray) -> np.ndarray:
     return out
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def is_sane(x: np.ndarray) -> bool:
     """False when the state is not finite or has run away (a diverged step)."""
     for i in range(N_STATE):
@@ -271,17 +300,18 @@ def simulate(x0: np.ndarray, t0: float, tau_cmd: np.ndarray, p: np.ndarray,
     tf = np.empty((n + 1, 2))
     x = x0.copy()
     hint = np.zeros(N_HINT)
+    ws = np.empty((N_WORK, N_STATE))
     xs[0] = x
     for j in range(2):
         tf[0, j] = transmission(x, p, j)[0]
     for k in range(n):
         tm = motor_torque(tau_cmd[k], p)
-        sample_step(t0 + k * h, x, tm, p, h, n_sub, n_coarse, hint)
+        step_ws(t0 + k * h, x, tm, p, h, n_sub, n_coarse, hint, ws)
         if not is_sane(x):
             return xs, tf, k
         xs[k + 1] = x
         for j in range(2):
-            tf[k + 1, j] = transmission(x, p, j)[0]
+            tf[k + 1, j] = transmission(x, p, j, hint[j])[0]  # warm: as advance()
     return xs, tf, n
 
 
@@ -298,8 +328,9 @@ def advance(t: float, x: np.ndarray, tau_cmd1: float, tau_cmd2: float, p: np.nda
     cmd[1] = tau_cmd2
     tm = motor_torque(cmd, p)
     xt = x.copy()
+    ws = np.empty((N_WORK, N_STATE))
     for k in range(n_samples):
-        sample_step(t + k * h, xt, tm, p, h, n_sub, n_coarse, hint)
+        step_ws(t + k * h, xt, tm, p, h, n_sub, n_coarse, hint, ws)
         if not is_sane(xt):
             return False
         x[:] = xt

@@ -59,10 +59,10 @@ import math
 
 import numba as nb
 
-from mrm_cosim.plant._jit import FAST
+from mrm_cosim.plant._jit import HOT
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def dead_zone(d: float, width: float, eps: float) -> tuple[float, float]:
     """Smooth dead zone ``dz(d)`` and its slope ``dz'(d)`` (``backlash``)."""
     if width <= 0.0:
@@ -74,7 +74,7 @@ def dead_zone(d: float, width: float, eps: float) -> tuple[float, float]:
     return val, slope
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def dahl_rate(z: float, v: float, tau_h: float, k_h: float) -> float:
     """Rate of the Dahl hysteresis torque (``hysteresis``); zero when switched off."""
     if tau_h <= 0.0:
@@ -82,14 +82,29 @@ def dahl_rate(z: float, v: float, tau_h: float, k_h: float) -> float:
     return k_h * (v - abs(v) * z / tau_h)
 
 
-@nb.njit(cache=True, fastmath=FAST)
+@nb.njit(**HOT)
 def friction_total(w: float, q: float, t: float, f_c: float, f_s: float, f_tau: float, b: float,
                    eps_w: float, strib_f: float, strib_v: float, fc_delta: float, b_delta: float,
                    pf_a: float, pf_k: float, pf_phi: float, drift_a: float,
                    drift_tau: float) -> float:
-    """Friction of MODEL.md (35) with the four friction effects (Nm, motor shaft)."""
-    s = math.tanh(w / eps_w)
-    level = f_c + fc_delta + f_s * math.exp(-f_tau * w * w)
+    """Friction of MODEL.md (35) with the four friction effects (Nm, motor shaft).
+
+    Away from zero speed two transcendental calls are skipped (they are a tenth of the plant's
+    right-hand side): ``tanh(a)`` is exactly 1.0 in double precision for ``a >= 20``
+    (``1 - tanh(20) = 8.5e-18``), and ``f_s exp(-f_tau w^2)`` is below ``f_s 2e-22`` when
+    ``f_tau w^2 > 50``.
+    """
+    a = w / eps_w
+    if a >= 20.0:
+        s = 1.0
+    elif a <= -20.0:
+        s = -1.0
+    else:
+        s = math.tanh(a)
+    level = f_c + fc_delta
+    e = f_tau * w * w
+    if e <= 50.0:
+        level += f_s * math.exp(-e)
     if strib_f != 0.0:
         level += strib_f * math.exp(-((w / strib_v) ** 2))
     if pf_a != 0.0:
