@@ -23,7 +23,7 @@ from mrm_cosim.params import (
     split,
 )
 from mrm_cosim.plant import _index as K
-from mrm_cosim.plant.dynamics import N_COARSE, N_HINT, N_SUB, advance, transmission
+from mrm_cosim.plant.dynamics import N_COARSE, N_HINT, N_STATE, N_SUB, advance, transmission
 from mrm_cosim.plant.model import initial_state
 from mrm_cosim.plant.sensors import Sensors
 from mrm_cosim.ports import (
@@ -77,30 +77,67 @@ def _amps(c: float, noise: float, p: np.ndarray) -> float:
     return lsb * np.rint((c / p[K.P_K_t] + noise * p[K.P_sigma_i]) / lsb)
 
 
-@nb.njit(cache=True)
-def step_io(t: float, x: np.ndarray, tau_cmd1: float, tau_cmd2: float, p: np.ndarray,
-            n_samples: int, n_sub: int, n_coarse: int, hint: np.ndarray, tau_f: np.ndarray,
-            noise1: float, noise2: float, out: np.ndarray, dm: float, dl: float) -> bool:
-    """One communication step of the plant, in one compiled call: :func:`advance` and the
-    sensors of the new state into ``out``. ``noise1``/``noise2`` are the standard normal draws
-    of the last sample (its current reading). Returns False, touching nothing but ``x``'s
-    rollback, when the state runs away.
+# Layout of the stepper's work array ``w`` (one float64 array, so that a step passes few
+# arguments from Python: each argument costs the numba dispatcher about 0.1 us).
+W_X = 0  # state (N_STATE)
+W_HINT = W_X + N_STATE  # compliance warm start (N_HINT)
+W_TAU_F = W_HINT + N_HINT  # flexspline torques at the last sample (2)
+W_OUT = W_TAU_F + 2  # outputs in the order of OUTPUT_NAMES
+W_T = W_OUT + len(OUTPUT_NAMES)  # time of the state (s)
+W_K = W_T + 1  # noise pairs used in the current block
+W_N_SUB, W_N_COARSE, W_DM, W_DL = W_K + 1, W_K + 2, W_K + 3, W_K + 4
+W_SIZE = W_K + 5
 
-    One call instead of Python around :func:`advance` took the stepper from 18.7 to (see
-    ``benchmarks/plant_speed.py``) microseconds per step: the Python float work was 7.7 us.
+#: status codes of :func:`step_io`
+OK, BAD_STEP, BAD_INPUT, DIVERGED, NEED_NOISE = 0, 1, 2, 3, 4
+
+
+@nb.njit(cache=True)
+def step_io(w: np.ndarray, p: np.ndarray, noise: np.ndarray, tau_cmd1: float, tau_cmd2: float,
+            h: float) -> int:
+    """One communication step of ``h`` seconds, in one compiled call: the checks,
+    :func:`advance` and the sensors of the new state into the outputs of ``w`` (layout
+    ``W_*``). ``noise`` is the block of standard normal pairs, one per sample (the current
+    reading of a step uses the pair of its last sample).
+
+    Returns :data:`OK`, or :data:`BAD_STEP` (``h`` not a whole number of sample periods),
+    :data:`BAD_INPUT` (a non-finite command), :data:`DIVERGED` (the state is left at the last
+    sane sample) or :data:`NEED_NOISE` (the block is used up: nothing was done). Compiled
+    without fastmath: the quantization rounds exactly as the batch path (``Sensors``).
     """
-    if not advance(t, x, tau_cmd1, tau_cmd2, p, n_samples, n_sub, n_coarse, hint, tau_f):
-        return False
-    _sensors_into(out, x, tau_f, _amps(tau_cmd1, noise1, p), _amps(tau_cmd2, noise2, p), dm, dl)
-    return True
+    hs = p[K.P_h_s]
+    r = h / hs
+    if not 0.5 <= r < 1e9:  # also NaN
+        return BAD_STEP
+    n = int(np.rint(r))
+    if abs(n * hs - h) > 1e-9 * h:
+        return BAD_STEP
+    if not (np.isfinite(tau_cmd1) and np.isfinite(tau_cmd2)):
+        return BAD_INPUT
+    k = int(w[W_K]) + n
+    if k > noise.shape[0]:
+        return NEED_NOISE
+    x = w[W_X:W_X + N_STATE]
+    hint = w[W_HINT:W_HINT + N_HINT]
+    tau_f = w[W_TAU_F:W_TAU_F + 2]
+    if not advance(w[W_T], x, tau_cmd1, tau_cmd2, p, n, int(w[W_N_SUB]), int(w[W_N_COARSE]),
+                   hint, tau_f):
+        return DIVERGED
+    w[W_K] = k
+    w[W_T] += n * hs
+    _sensors_into(w[W_OUT:W_OUT + len(OUTPUT_NAMES)], x, tau_f,
+                  _amps(tau_cmd1, noise[k - 1, 0], p), _amps(tau_cmd2, noise[k - 1, 1], p),
+                  w[W_DM], w[W_DL])
+    return OK
 
 
 class PlantStepper:
     """One plant instance with named I/O; time advances in whole sample periods.
 
-    The hot path (one FMU step) is one compiled call, :func:`step_io`: the outputs are kept in
-    the array :attr:`out` in the order of :data:`OUTPUT_NAMES`, and the current noise is drawn
-    in blocks (the same stream as two draws per sample, see ``Sensors``).
+    The hot path (one FMU step) is one compiled call, :func:`step_io`, on the work array
+    :attr:`w`: the outputs are kept in its view :attr:`out` in the order of
+    :data:`OUTPUT_NAMES`, and the current noise is drawn in blocks (the same stream as two
+    draws per sample, see ``Sensors``).
     """
 
     def __init__(self, arm: ArmParams, effects: Effects, x0: np.ndarray, n_sub: int = N_SUB,
@@ -115,19 +152,31 @@ class PlantStepper:
         self.p = pack(arm, effects)
         self.n_sub = int(n_sub)
         self.n_coarse = int(n_coarse)
-        self.x = np.array(x0, dtype=float)
-        self.t = float(t0)
-        self.hint = np.zeros(N_HINT)
-        self.tau_f = np.array([transmission(self.x, self.p, j, 0.0)[0] for j in range(2)])
-        self.sensors = Sensors(arm)
-        self._noise: list[list[float]] = []
-        self._k = 0
         self._hs = arm.h_s
-        self._dm = 2.0 * math.pi / arm.N_m
-        self._dl = 2.0 * math.pi / arm.N_l
+        #: the whole mutable state of the instance in one array (layout ``W_*``); ``x``,
+        #: ``hint``, ``tau_f`` and ``out`` are views of it
+        self.w = np.zeros(W_SIZE)
+        self.x = self.w[W_X:W_X + N_STATE]
+        self.hint = self.w[W_HINT:W_HINT + N_HINT]
+        self.tau_f = self.w[W_TAU_F:W_TAU_F + 2]
         #: outputs in the order of :data:`OUTPUT_NAMES`, rewritten in place by each step
-        self.out = np.zeros(len(OUTPUT_NAMES))
-        _sensors_into(self.out, self.x, self.tau_f, 0.0, 0.0, self._dm, self._dl)
+        self.out = self.w[W_OUT:W_OUT + len(OUTPUT_NAMES)]
+        self.x[:] = np.asarray(x0, dtype=float)
+        self.w[W_T] = float(t0)
+        self.w[W_N_SUB] = self.n_sub
+        self.w[W_N_COARSE] = self.n_coarse
+        self.w[W_DM] = 2.0 * math.pi / arm.N_m
+        self.w[W_DL] = 2.0 * math.pi / arm.N_l
+        self.tau_f[:] = [transmission(self.x, self.p, j, 0.0)[0] for j in range(2)]
+        self.sensors = Sensors(arm)
+        # one pair of normal draws per sample, drawn in blocks (the stream of ``Sensors``)
+        self._noise = np.zeros((0, 2))
+        _sensors_into(self.out, self.x, self.tau_f, 0.0, 0.0, self.w[W_DM], self.w[W_DL])
+
+    @property
+    def t(self) -> float:
+        """Time of the state (s)."""
+        return float(self.w[W_T])
 
     @staticmethod
     def ports() -> list[Port]:
@@ -161,26 +210,21 @@ class PlantStepper:
     def advance(self, tau_cmd_1: float, tau_cmd_2: float, t: float, h: float) -> str | None:
         """Advance by ``h`` (a whole number of sample periods). Returns an error message, or
         None. On error the state stays at the last sane sample."""
-        n = round(h / self._hs)
-        if n < 1 or abs(n * self._hs - h) > 1e-9 * max(h, 1e-12):
+        rc = step_io(self.w, self.p, self._noise, tau_cmd_1, tau_cmd_2, h)
+        if rc == OK:
+            return None
+        if rc == NEED_NOISE:
+            n = round(h / self._hs)
+            while self.w[W_K] + n > len(self._noise):
+                self.w[W_K] -= len(self._noise)
+                self._noise = self.sensors.rng.standard_normal((_NOISE_BLOCK, 2))
+            return self.advance(tau_cmd_1, tau_cmd_2, t, h)
+        if rc == BAD_STEP:
             return (f"communication step {h!r} s is not a positive multiple of the plant's sample"
                     f" period h_s = {self._hs!r} s")
-        if not (math.isfinite(tau_cmd_1) and math.isfinite(tau_cmd_2)):
+        if rc == BAD_INPUT:
             return f"input tau_cmd is not finite at t = {t:.6g} s: ({tau_cmd_1}, {tau_cmd_2})"
-        # one pair of normal draws per sample; the current of the last sample is kept
-        k = self._k + n
-        while k > len(self._noise):
-            k -= len(self._noise)
-            # plain floats: numpy scalars made the per-step arithmetic several us slower
-            self._noise = self.sensors.rng.standard_normal((_NOISE_BLOCK, 2)).tolist()
-        n1, n2 = self._noise[k - 1]
-        self._k = k
-        if not step_io(self.t, self.x, tau_cmd_1, tau_cmd_2, self.p, n, self.n_sub,
-                       self.n_coarse, self.hint, self.tau_f, n1, n2, self.out, self._dm,
-                       self._dl):
-            return f"plant state diverged in the step from t = {t:.6g} s (h = {h:g} s)"
-        self.t += n * self._hs
-        return None
+        return f"plant state diverged in the step from t = {t:.6g} s (h = {h:g} s)"
 
     @property
     def current(self) -> list[float]:
