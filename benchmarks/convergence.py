@@ -1,9 +1,15 @@
-"""Sub-step convergence study of the plant's RK4 (how N_SUB was chosen).
+"""Sub-step convergence study of the plant's RK4 (how N_SUB, N_COARSE and OMEGA_DT were chosen).
 
-For each sub-step count, the plant starts from the recorded true state of the reference
-experiment (../shared/data) at many samples, is driven by the recorded tau_cmd for 50 ms, and is
-compared with the recorded true q_i and tau_f_i (an independent implementation, RK4 with 20
-sub-steps). Prints the worst error over all windows and the core's cost per sample.
+Two trajectories, 50 ms windows, worst error over all windows and the core's cost per sample:
+
+1. the reference experiment (../shared/data, closed loop): the plant starts from its recorded
+   true state at many samples, is driven by the recorded tau_cmd, and is compared with the
+   recorded true q_i and tau_f_i (an independent implementation, RK4 with 20 sub-steps);
+2. an open-loop swing under the sinusoidal torque of ``plant_speed.py``, which rings joint 1 up
+   to 14 Nm (the hardened flexspline beyond tau_L) and sticks joint 2: windows against this
+   plant at RK4 with 80 sub-steps everywhere.
+
+The sub-step floor of ``dynamics.stiff_substeps`` (omega dt <= OMEGA_DT) applies to every row.
 """
 
 from __future__ import annotations
@@ -13,8 +19,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from plant_speed import torque
 
+from mrm_cosim.params import ArmParams, Effects, pack
 from mrm_cosim.plant import simulate_open_loop
+from mrm_cosim.plant.dynamics import simulate
 from mrm_cosim.plant.model import initial_state
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "reference_nominal.csv.gz"
@@ -44,6 +53,29 @@ def main() -> None:
                 wq = max(wq, np.abs(o[f"q_{j}"] - d[f"q_{j}"][k:k + 51]).max())
                 wt = max(wt, np.abs(o[f"tau_f_{j}"] - d[f"tau_f_{j}"][k:k + 51]).max())
         us = (time.perf_counter() - t0) / (len(starts) * 51) * 1e6
+        print(f"{ns:5d} {nc:8d} {wq:10.2e} {wt:10.2e} {us:10.1f}")
+    swing()
+
+
+def swing(seconds: float = 20.0) -> None:
+    """Table 2: the ringing open-loop swing against RK4 at 80 sub-steps."""
+    arm = ArmParams()
+    p = pack(arm, Effects())
+    n = int(seconds * 1000)
+    tau = torque(n + 1)[:n]
+    xt, tt, _ = simulate(initial_state(gamma=arm.gamma), 0.0, tau, p, 80, 0)
+    starts = range(0, n - 51, 97)
+    print(f"\nopen-loop swing ({seconds:g} s of plant_speed.py's torque), {len(starts)} windows of "
+          "50 ms against RK4 with 80 sub-steps")
+    print(f"{'n_sub':>5s} {'n_coarse':>8s} {'q rad':>10s} {'tau_f Nm':>10s} {'us/sample':>10s}")
+    for ns, nc in ((5, 0), (10, 0), (20, 0), (10, 3), (10, 2), (8, 3)):
+        wq = wt = 0.0
+        t0 = time.perf_counter()
+        for k in starts:
+            xs, tf, _ = simulate(xt[k].copy(), k * 1e-3, tau[k:k + 50], p, ns, nc)
+            wq = max(wq, np.abs(xs[:, :2] - xt[k:k + 51, :2]).max())
+            wt = max(wt, np.abs(tf - tt[k:k + 51]).max())
+        us = (time.perf_counter() - t0) / (len(starts) * 50) * 1e6
         print(f"{ns:5d} {nc:8d} {wq:10.2e} {wt:10.2e} {us:10.1f}")
 
 

@@ -254,9 +254,8 @@ step = 1e-3
 [components.plant]
 fmu = "{plant}"
 [components.plant.parameters]
-k_f0 = 1e6
-k_w0 = 1e5
-theta0_1 = 0.5
+b_delta_1 = -0.064          # total viscous friction -0.06: the motor is anti-damped
+theta_dot0_1 = 100.0
 n_sub = 1
 tau_cmd_1 = 0.0
 tau_cmd_2 = 0.0
@@ -272,11 +271,12 @@ def test_fmu_error_keeps_results_and_says_so(fmus, tmp_path):
     assert r.returncode == 1, r.stdout + r.stderr
     err = [x for x in r.stderr.splitlines() if x.strip()]
     assert len(err) == 1
-    assert re.search(r"plant: fmi2DoStep returned fmi2(Error|Fatal) at t = 0.001 s .*diverged",
-                     err[0]), err[0]
-    assert "results kept up to t = 0.001 s (2 rows)" in err[0]
+    m = re.search(r"plant: fmi2DoStep returned fmi2(Error|Fatal) at t = ([0-9.]+) s .*diverged"
+                  r".*results kept up to t = ([0-9.]+) s \((\d+) rows\)", err[0])
+    assert m, err[0]
+    assert float(m[2]) == float(m[3]) > 0.1  # it diverges after ~0.19 s
     data = read_csv(tmp_path / "out" / "results.csv")
-    assert 2 <= len(data["time"]) < 1001
+    assert len(data["time"]) == int(m[4]) == round(float(m[3]) / 1e-3) + 1
     assert np.all(np.isfinite(data["plant.q_1"]))
 
 

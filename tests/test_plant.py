@@ -99,6 +99,26 @@ def test_rk4_convergence_order_against_solve_ivp():
     assert np.all(orders[1:] > 3.7) and np.all(orders[1:] < 4.5), (errs, orders)
 
 
+def test_50ms_windows_of_a_ringing_open_loop_swing():
+    """Open-loop sinusoidal torque rings joint 1 up to 14 Nm, on the hardened flexspline beyond
+    tau_L; 50 ms windows against RK4 at 40 sub-steps everywhere (converged to 1e-6 Nm) must
+    stay inside the acceptance bounds (2e-6 rad, 5e-3 Nm). Before the stiffness floor of
+    ``dynamics.stiff_substeps`` the window at 13.774 s missed by 5.6e-3 Nm."""
+    from mrm_cosim.plant.dynamics import simulate
+
+    t = np.arange(13830) * 1e-3
+    tau = np.column_stack([0.03 * np.sin(np.pi * t) + 0.02 * np.sin(7.1 * t),
+                           0.01 * np.sin(1.4 * np.pi * t)])
+    p = pack(ARM, Effects())
+    x0 = initial_state(gamma=ARM.gamma)
+    xs, tf, done = simulate(x0, 0.0, tau, p, 40, 0)
+    assert done == len(tau)
+    for k in range(13774 - 6 * 97, 13775, 97):
+        xw, tw, _ = simulate(xs[k].copy(), t[k], tau[k:k + 50], p, 10, 3)
+        assert np.abs(xw[:, :2] - xs[k:k + 51, :2]).max() < 2e-6
+        assert np.abs(tw - tf[k:k + 51]).max() < 5e-3
+
+
 @pytest.mark.parametrize("k", [0, 1234, 5000, 9731, 15555, 19900])
 def test_50ms_windows_match_reference_experiment(reference, k):
     d = reference
@@ -190,8 +210,9 @@ def test_bad_effect_parameter_is_named():
 def test_divergence_is_reported_not_nan():
     from mrm_cosim.plant import DivergenceError
 
-    # a 1e8 Nm/rad spring puts a 1e5 rad/s mode far beyond RK4's stability at one 1 ms step
-    pl = Plant(ARM.replace(k_f0=1e8, k_w0=1e5), n_sub=1, x0=moving_state())
+    # a 1e16 Nm/rad spring puts a 1e9 rad/s mode beyond RK4's stability even at the 10000
+    # sub-steps that the stiffness floor allows (dynamics.stiff_substeps)
+    pl = Plant(ARM.replace(k_f0=1e16, k_w0=1e13), n_sub=1, x0=moving_state())
     with pytest.raises(DivergenceError, match="diverged"):
         for _ in range(2000):
             pl.step(np.array([0.1, -0.1]))

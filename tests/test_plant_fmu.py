@@ -132,7 +132,7 @@ s = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(path),
 s.instantiate()
 s.setupExperiment(startTime=0.0)
 s.enterInitializationMode()
-for k, v in {"k_f0": 1e8, "k_w0": 1e5, "theta0_1": 0.5, "theta_dot0_1": 100.0}.items():
+for k, v in {"k_f0": 1e16, "k_w0": 1e13, "theta0_1": 0.5, "theta_dot0_1": 100.0}.items():
     s.setReal([vr[k]], [v])
 s.setInteger([vr["n_sub"]], [1])
 s.exitInitializationMode()

@@ -8,10 +8,10 @@ The system ``A(q) x_ddot = F`` of MODEL.md is solved in closed form: the motor-1
 ``theta1_ddot = F3 / I_m1``; subtracting the rotor-2 row from the first link row leaves the link
 block ``M(q) q_ddot = (F1 - F4, F2)``; then ``theta2_ddot = F4 / I_m2 - q1_ddot``.
 
-Integration: classical RK4 with the motor torque held over the sample period ``h_s`` and
-``n_sub`` equal sub-steps inside it (default :data:`N_SUB`), or ``n_coarse`` (:data:`N_COARSE`)
-in samples where no motor comes near zero speed (:func:`step_ws`); both chosen by the
-convergence study in ``benchmarks/convergence.py`` (README "Integrator").
+Integration: classical RK4 with the motor torque held over the sample period ``h_s``, with a
+number of equal sub-steps per sample chosen at its start from the motor speeds and the joints'
+stiffness (:func:`step_ws`; defaults :data:`N_SUB`, :data:`N_COARSE`, :data:`OMEGA_DT`, from the
+convergence study in ``benchmarks/convergence.py``, README "Integrator").
 """
 
 from __future__ import annotations
@@ -33,6 +33,9 @@ N_HINT = 8
 N_SUB = 10
 #: sub-steps per sample when both motors are clear of zero speed (see :func:`step_ws`).
 N_COARSE = 3
+#: largest ``omega dt`` of a sub-step for the fastest torsional mode (see :func:`stiff_substeps`):
+#: 0.15 gives 3 sub-steps at zero torque and up to 12 on the hardened flexspline
+OMEGA_DT = 0.15
 
 
 @nb.njit(**HOT)
@@ -231,15 +234,19 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
     """Advance one sample period; returns the number of RK4 sub-steps taken. ``ws`` is the
     work space of :func:`work_space` (:func:`sample_step` allocates one).
 
-    The only stiff term is the friction's ``tanh(w / eps_w)`` near zero motor speed (a pole of
-    ``(f_c + f_s) / (eps_w gamma I_m)``, 7500 1/s here). When both motors stay clear of it for
-    the whole sample -- the speed extrapolated over 1.5 ``h`` from the sample's start neither
-    changes sign nor comes within ``10 eps_w`` of zero, where ``sech^2`` is below 1e-8 -- the
-    arm is smooth and ``n_coarse`` sub-steps suffice; otherwise ``n_sub`` are taken
-    (``benchmarks/convergence.py``: worst 50 ms error 1.0e-7 rad with 10/3 as with 10/10,
-    tau_f 1.4e-4 Nm; 10/2 gives 3.6e-7 rad and 7.1e-4 Nm; a margin of ``2 |w_dot| h + 25 eps_w``
-    gave the same error with 30 % instead of 25 % fine samples on the speed benchmark's torque).
-    ``n_coarse = 0`` always takes ``n_sub``.
+    The sub-step count follows the two things that limit RK4 here (README "Integrator",
+    ``benchmarks/convergence.py``):
+
+    * friction near zero motor speed: ``tanh(w / eps_w)`` gives the motor a pole of
+      ``(f_c + f_s) / (eps_w gamma I_m)``, 7500 1/s here. A sample in which a motor's speed,
+      extrapolated over 1.5 ``h`` from the sample's start, changes sign takes ``n_sub``; one
+      in which it only comes within ``10 eps_w`` of zero takes ``n_sub // 2`` (sticking: the
+      fast mode is barely excited); the others take ``n_coarse``;
+    * the torsional modes, which harden up to 10x beyond ``tau_L``: at least
+      :func:`stiff_substeps`, so that ``omega dt <= OMEGA_DT``. Without this floor an
+      open-loop swing with 14 Nm torque peaks had 5.6e-3 Nm tau_f errors in 50 ms.
+
+    ``n_coarse = 0`` takes ``n_sub`` everywhere (still raised by the floor).
     """
     k1 = ws[0]
     rhs(t, x, tau_m, p, k1, hint)
@@ -248,15 +255,58 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
         gamma = p[K.P_gamma]
         margin = 10.0 * p[K.P_eps_w]
         smooth = True
+        cross = False
         for j in range(2):
             w0 = x[6 + j]
             w1 = w0 + 1.5 * k1[6 + j] * h
-            if w0 * w1 <= 0.0 or min(abs(w0), abs(w1)) <= margin * gamma:
+            if w0 * w1 <= 0.0:
+                cross = True
+            elif min(abs(w0), abs(w1)) <= margin * gamma:
                 smooth = False
-        if smooth:
+        if cross:
+            n = n_sub
+        elif not smooth:
+            n = max(n_coarse, n_sub // 2)
+        else:
             n = n_coarse
+    if hint.size >= N_HINT:
+        m = stiff_substeps(p, hint, h)
+        if m > n:
+            n = m
     _rk4_loop(t, x, tau_m, p, h, n, hint, ws)
     return n
+
+
+@nb.njit(**HOT)
+def stiff_substeps(p: np.ndarray, hint: np.ndarray, h: float) -> int:
+    """Sub-steps that keep ``omega dt <= OMEGA_DT`` for the fastest torsional mode.
+
+    Each joint is a two-mass spring: ``omega^2 = k (1 / (I_m gamma^2) + 1 / M_jj)`` with the
+    link-side stiffness ``k = 1 / phi_eff'`` at the present torque (``hint``), which hardens
+    10x beyond ``tau_L`` (MODEL.md section 2), and ``M_jj`` the smallest diagonal link inertia.
+    """
+    gamma = p[K.P_gamma]
+    m1, l1, lc1 = p[K.P_m1], p[K.P_l1], p[K.P_lc1]
+    m2, l2, lc2 = p[K.P_m2], p[K.P_l2], p[K.P_lc2]
+    mp = p[K.P_m_p]
+    i1 = p[K.P_I1] * p[K.P_link_inertia_scale_1]
+    i2 = p[K.P_I2] * p[K.P_link_inertia_scale_2]
+    s2 = m2 * lc2 + mp * l2
+    j2 = i2 + m2 * lc2 * lc2 + mp * l2 * l2
+    m11 = i1 + m1 * lc1 * lc1 + (p[K.P_m_a2] + m2 + mp) * l1 * l1 + j2 - 2.0 * l1 * abs(s2)
+    w2 = 0.0
+    for j in range(2):
+        c = hint[4 + j]
+        if c <= 0.0:
+            continue
+        im = p[K.P_I_m] * (p[K.P_motor_inertia_scale_1] if j == 0
+                           else p[K.P_motor_inertia_scale_2])
+        mjj = m11 if j == 0 else j2
+        w2 = max(w2, (1.0 / (im * gamma * gamma) + 1.0 / mjj) / c)
+    m = math.ceil(h * math.sqrt(w2) / OMEGA_DT)
+    if not m < 10000.0:  # also NaN: a state gone bad, caught by is_sane after the step
+        return 10000
+    return int(m)
 
 
 @nb.njit(cache=True, fastmath=FAST)
