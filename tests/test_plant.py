@@ -119,6 +119,27 @@ def test_50ms_windows_of_a_ringing_open_loop_swing():
         assert np.abs(tw - tf[k:k + 51]).max() < 5e-3
 
 
+@pytest.mark.parametrize("effect", [dict(fc_delta_1=0.01, fc_delta_2=0.01),
+                                    dict(strib_f_1=0.02, strib_f_2=0.02, strib_v_1=0.05,
+                                         strib_v_2=0.05)])
+def test_50ms_windows_with_a_stiffer_friction_effect(effect):
+    """More friction at zero speed is a faster pole: ``dynamics.friction_substeps`` raises the
+    sub-steps with it (at the reference's 10 / 3 these windows had 1e-5 rad, 7e-3 Nm errors
+    and more). Against RK4 at 80 sub-steps everywhere, within the acceptance bounds."""
+    from mrm_cosim.plant.dynamics import simulate
+
+    t = np.arange(3000) * 1e-3
+    tau = np.column_stack([0.03 * np.sin(np.pi * t) + 0.02 * np.sin(7.1 * t),
+                           0.01 * np.sin(1.4 * np.pi * t)])
+    p = pack(ARM, Effects(**effect))
+    xs, tf, done = simulate(initial_state(gamma=ARM.gamma), 0.0, tau, p, 80, 0)
+    assert done == len(tau)
+    for k in range(0, 2950, 97):
+        xw, tw, _ = simulate(xs[k].copy(), t[k], tau[k:k + 50], p, 10, 3)
+        assert np.abs(xw[:, :2] - xs[k:k + 51, :2]).max() < 2e-6
+        assert np.abs(tw - tf[k:k + 51]).max() < 5e-3
+
+
 @pytest.mark.parametrize("k", [0, 1234, 5000, 9731, 15555, 19900])
 def test_50ms_windows_match_reference_experiment(reference, k):
     d = reference

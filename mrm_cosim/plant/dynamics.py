@@ -36,6 +36,10 @@ N_COARSE = 3
 #: largest ``omega dt`` of a sub-step for the fastest torsional mode (see :func:`stiff_substeps`):
 #: 0.15 gives 3 sub-steps at zero torque and up to 12 on the hardened flexspline
 OMEGA_DT = 0.15
+#: largest ``lambda dt`` for the friction pole at zero speed in a sample where a motor reverses,
+#: and where it only sticks (see :func:`friction_substeps`): the reference's 7500 1/s gives 10 and 5
+LAMBDA_DT_CROSS = 0.75
+LAMBDA_DT_STICK = 1.5
 
 
 @nb.njit(**HOT)
@@ -241,7 +245,8 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
       ``(f_c + f_s) / (eps_w gamma I_m)``, 7500 1/s here. A sample in which a motor's speed,
       extrapolated over 1.5 ``h`` from the sample's start, changes sign takes ``n_sub``; one
       in which it only comes within ``10 eps_w`` of zero takes ``n_sub // 2`` (sticking: the
-      fast mode is barely excited); the others take ``n_coarse``;
+      fast mode is barely excited); the others take ``n_coarse``. Friction effects that make
+      the pole faster raise the first two (:func:`friction_substeps`);
     * the torsional modes, which harden up to 10x beyond ``tau_L``: at least
       :func:`stiff_substeps`, so that ``omega dt <= OMEGA_DT``. Without this floor an
       open-loop swing with 14 Nm torque peaks had 5.6e-3 Nm tau_f errors in 50 ms.
@@ -264,9 +269,9 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
             elif min(abs(w0), abs(w1)) <= margin * gamma:
                 smooth = False
         if cross:
-            n = n_sub
+            n = max(n_sub, friction_substeps(p, h, LAMBDA_DT_CROSS))
         elif not smooth:
-            n = max(n_coarse, n_sub // 2)
+            n = max(n_coarse, n_sub // 2, friction_substeps(p, h, LAMBDA_DT_STICK))
         else:
             n = n_coarse
     if hint.size >= N_HINT:
@@ -275,6 +280,33 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
             n = m
     _rk4_loop(t, x, tau_m, p, h, n, hint, ws)
     return n
+
+
+@nb.njit(**HOT)
+def friction_substeps(p: np.ndarray, h: float, lambda_dt: float) -> int:
+    """Sub-steps that keep ``lambda dt <= lambda_dt`` for the friction pole at zero speed.
+
+    ``lambda = level / (eps_w gamma I_m) + b / (gamma^2 I_m)`` is the slope of the friction at
+    ``w = 0`` over the motor inertia, with the largest level the friction effects can give
+    (Coulomb + Stribeck + ``stribeck`` + ``position_friction`` peak, times the drift's
+    largest factor). It is 7500 1/s for the reference, where the defaults give exactly
+    ``N_SUB`` and ``N_SUB // 2``; friction effects raise it (``fc_delta = 0.01 Nm`` made the
+    50 ms windows' errors 1e-5 rad and 7e-3 Nm at the default sub-steps).
+    """
+    gamma = p[K.P_gamma]
+    lam = 0.0
+    for j in range(2):
+        level = (p[K.P_f_c] + p[K.P_fc_delta_1 + j] + p[K.P_f_s] + abs(p[K.P_strib_f_1 + j])
+                 + 2.0 * abs(p[K.P_pf_A_1 + j]))
+        level *= 1.0 + max(p[K.P_drift_a_1 + j], 0.0)
+        im = p[K.P_I_m] * (p[K.P_motor_inertia_scale_1] if j == 0
+                           else p[K.P_motor_inertia_scale_2])
+        visc = abs(p[K.P_b] + p[K.P_b_delta_1 + j]) / gamma
+        lam = max(lam, (abs(level) / p[K.P_eps_w] + visc) / (gamma * im))
+    m = h * lam / lambda_dt - 1e-3  # the reference (viscous part 1e-5 of it) gives 10, not 11
+    if not m < 10000.0:
+        return 10000
+    return int(math.ceil(m))
 
 
 @nb.njit(**HOT)
