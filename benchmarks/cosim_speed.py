@@ -25,6 +25,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from plant_speed import machine_ms  # noqa: E402 - this folder is on sys.path as a script
+
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "scenarios" / "paper_2dof.toml"
 
@@ -93,6 +95,7 @@ def main() -> int:
         jobs.append(("monolithic (no FMI)", ["-c", MONO, str(stop)]))
         # rounds interleave the runners so that machine noise hits them alike; best of rounds
         best: dict[str, dict | None] = {name: None for name, _ in jobs}
+        speed = machine_ms()
         for k in range(a.repeat):
             for name, args in jobs:
                 print(f"round {k + 1}/{a.repeat}: {name} ...", flush=True)
@@ -117,6 +120,8 @@ def main() -> int:
     if "master jacobi" in walls and "libcosim (SSP)" in walls:
         print(f"master jacobi vs libcosim: "
               f"{walls['libcosim (SSP)'] / walls['master jacobi']:.2f}x faster")
+    print(f"machine speed: reference workload {speed:.2f} ms before, {machine_ms():.2f} ms after"
+          " (2.3 ms at the quickest seen on the 2-core workplace machine)")
     return 0
 
 
