@@ -37,6 +37,7 @@ class MRMPlant(Fmi2Slave):
             report_error(self, str(exc))
             return
         self._out = self._core.out
+        self._core.warm_up()
 
     def get_real(self, vrs):
         # the outputs come from the core's array in one conversion; parameters via pythonfmu

@@ -555,6 +555,7 @@ class Master:
             self._initialize(insts, vals)
             data[0] = [vals[s] for s in rec_slots]
             row = 1
+            self._prepare(insts, vals, rec_slots, data, h, t0, re)
             wall0 = _time.perf_counter()
             row = self._loop(insts, vals, rec_slots, data, n, h, t0, re, progress)
         except CosimError as exc:
@@ -585,11 +586,28 @@ class Master:
             return self._loop_compiled(insts, vals, rec_slots, data, n, h, t0, re, progress)
         return self._loop_python(insts, vals, rec_slots, data, n, h, t0, re, progress)
 
-    def _loop_compiled(self, insts, vals, rec_slots, data, n, h, t0, re, progress) -> int:
-        from mrm_cosim.cosim.compiled import CALLS, CompiledLoop
+    _compiled_loop = None
+
+    def _prepare(self, insts, vals, rec_slots, data, h, t0, re) -> None:
+        """Build the compiled engine's loop and compile it with zero steps, before the run's
+        wall clock starts: a first run on a new machine otherwise timed numba's compilation
+        (the demo's 80 s run showed 4x real time instead of 12-20x)."""
+        if self.engine != "compiled":
+            return
+        from mrm_cosim.cosim.compiled import CompiledLoop
 
         loop = CompiledLoop(insts, vals, rec_slots, self.algorithm == "jacobi",
                             self.accumulate_time)
+        loop.run(0, 0, t0, t0, h, data, 1, re)
+        self._compiled_loop = loop
+
+    def _loop_compiled(self, insts, vals, rec_slots, data, n, h, t0, re, progress) -> int:
+        from mrm_cosim.cosim.compiled import CALLS
+
+        loop = self._compiled_loop
+        if loop is None:
+            self._prepare(insts, vals, rec_slots, data, h, t0, re)
+            loop = self._compiled_loop
         self._rows_done = rows = 1
         k, t = 0, t0
         stop = self._interrupt

@@ -226,6 +226,12 @@ class PlantStepper:
             return f"input tau_cmd is not finite at t = {t:.6g} s: ({tau_cmd_1}, {tau_cmd_2})"
         return f"plant state diverged in the step from t = {t:.6g} s (h = {h:g} s)"
 
+    def warm_up(self) -> None:
+        """Compile the step kernel now (or load it from numba's cache), with one step on a copy
+        of the state: the FMU calls this at the end of its initialization so that a host's
+        first communication step, and its timing, do not include the compilation."""
+        step_io(self.w.copy(), self.p, np.zeros((1, 2)), 0.0, 0.0, self._hs)
+
     @property
     def current(self) -> list[float]:
         """The current readings of the last sample (A)."""
