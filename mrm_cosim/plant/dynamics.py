@@ -315,7 +315,8 @@ def stiff_substeps(p: np.ndarray, hint: np.ndarray, h: float) -> int:
 
     Each joint is a two-mass spring: ``omega^2 = k (1 / (I_m gamma^2) + 1 / M_jj)`` with the
     link-side stiffness ``k = 1 / phi_eff'`` at the present torque (``hint``), which hardens
-    10x beyond ``tau_L`` (MODEL.md section 2), and ``M_jj`` the smallest diagonal link inertia.
+    10x beyond ``tau_L`` (MODEL.md section 2), plus ``hyst_k`` when the ``hysteresis`` effect
+    is on, and ``M_jj`` the smallest diagonal link inertia.
     """
     gamma = p[K.P_gamma]
     m1, l1, lc1 = p[K.P_m1], p[K.P_l1], p[K.P_lc1]
@@ -334,7 +335,10 @@ def stiff_substeps(p: np.ndarray, hint: np.ndarray, h: float) -> int:
         im = p[K.P_I_m] * (p[K.P_motor_inertia_scale_1] if j == 0
                            else p[K.P_motor_inertia_scale_2])
         mjj = m11 if j == 0 else j2
-        w2 = max(w2, (1.0 / (im * gamma * gamma) + 1.0 / mjj) / c)
+        k = 1.0 / c
+        if p[K.P_hyst_tau_1 + j] > 0.0:
+            k += abs(p[K.P_hyst_k_1 + j])  # a Dahl branch's initial slope adds in parallel
+        w2 = max(w2, (1.0 / (im * gamma * gamma) + 1.0 / mjj) * k)
     m = math.ceil(h * math.sqrt(w2) / OMEGA_DT)
     if not m < 10000.0:  # also NaN: a state gone bad, caught by is_sane after the step
         return 10000
