@@ -50,10 +50,16 @@ def configure() -> Path | None:
     return target
 
 
+def _is_key(name: str) -> bool:
+    """A folder name that :func:`source_hash` makes (only those are pruned: the base may be a
+    user's own ``NUMBA_CACHE_DIR``)."""
+    return len(name) == 16 and all(c in "0123456789abcdef" for c in name)
+
+
 def _prune(base: Path, keep: Path) -> None:
     """Remove the oldest cache folders of other source versions beyond :data:`_KEEP`."""
     try:
-        others = [d for d in base.iterdir() if d.is_dir() and d != keep and len(d.name) == 16]
+        others = [d for d in base.iterdir() if d.is_dir() and d != keep and _is_key(d.name)]
         others.sort(key=lambda d: d.stat().st_mtime, reverse=True)
         for d in others[_KEEP:]:
             shutil.rmtree(d, ignore_errors=True)

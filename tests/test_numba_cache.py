@@ -28,9 +28,11 @@ def test_old_folders_are_pruned(tmp_path, monkeypatch):
     try:
         for i in range(8):
             (tmp_path / f"{i:016d}").mkdir()
+        (tmp_path / "users_own_folder").mkdir()  # not a cache key: left alone
         target = _numba_cache.configure()
         kept = [d for d in tmp_path.iterdir() if d.is_dir()]
-        assert target in kept and len(kept) == 1 + _numba_cache._KEEP
+        assert target in kept and (tmp_path / "users_own_folder") in kept
+        assert len(kept) == 2 + _numba_cache._KEEP
     finally:
         config.CACHE_DIR = old
     assert mrm_cosim.__version__

@@ -99,6 +99,12 @@ def test_rk4_convergence_order_against_solve_ivp():
     assert np.all(orders[1:] > 3.7) and np.all(orders[1:] < 4.5), (errs, orders)
 
 
+def _swing_torque(t: np.ndarray) -> np.ndarray:
+    """The open-loop torque of ``benchmarks/plant_speed.py`` (the convergence study's swing)."""
+    return np.column_stack([0.03 * np.sin(np.pi * t) + 0.02 * np.sin(7.1 * t),
+                            0.01 * np.sin(1.4 * np.pi * t)])
+
+
 def test_50ms_windows_of_a_ringing_open_loop_swing():
     """Open-loop sinusoidal torque rings joint 1 up to 14 Nm, on the hardened flexspline beyond
     tau_L; 50 ms windows against RK4 at 40 sub-steps everywhere (converged to 1e-6 Nm) must
@@ -107,8 +113,7 @@ def test_50ms_windows_of_a_ringing_open_loop_swing():
     from mrm_cosim.plant.dynamics import simulate
 
     t = np.arange(13830) * 1e-3
-    tau = np.column_stack([0.03 * np.sin(np.pi * t) + 0.02 * np.sin(7.1 * t),
-                           0.01 * np.sin(1.4 * np.pi * t)])
+    tau = _swing_torque(t)
     p = pack(ARM, Effects())
     x0 = initial_state(gamma=ARM.gamma)
     xs, tf, done = simulate(x0, 0.0, tau, p, 40, 0)
@@ -129,8 +134,7 @@ def test_50ms_windows_with_a_stiffer_friction_effect(effect):
     from mrm_cosim.plant.dynamics import simulate
 
     t = np.arange(3000) * 1e-3
-    tau = np.column_stack([0.03 * np.sin(np.pi * t) + 0.02 * np.sin(7.1 * t),
-                           0.01 * np.sin(1.4 * np.pi * t)])
+    tau = _swing_torque(t)
     p = pack(ARM, Effects(**effect))
     xs, tf, done = simulate(initial_state(gamma=ARM.gamma), 0.0, tau, p, 80, 0)
     assert done == len(tau)

@@ -76,7 +76,7 @@ def dphi_eff(tau: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w
 
 
 @nb.njit(**HOT, inline="always")
-def _Consts(gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float, scale: float,
+def _consts(gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float, scale: float,
             c3: float) -> tuple[float, float, float, float, float, float, float, float, float]:
     """``(c_f, tau_L, 1/(c_f k_f0 s), 1/(k_f0 s), c_w/gamma, 1/(c_w k_w0 gamma s),
     1/(k_w0 gamma^2 s), c3, tau_L/(10 k_f0 s) - atan(3)/(c_f k_f0 s))`` with ``s = scale``.
@@ -95,7 +95,7 @@ def _Consts(gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float, scal
 @nb.njit(**HOT, inline="always")
 def _phi_d2(tau: float, k: tuple) -> tuple[float, float, float]:
     """``phi_eff``, ``phi_eff'`` and ``phi_eff''`` at ``tau >= 0`` for the constants ``k`` of
-    :func:`_Consts` (one ``atan`` and one ``expm1``; the Newton loop of :func:`phi_inv_d`
+    :func:`_consts` (one ``atan`` and one ``expm1``; the Newton loop of :func:`phi_inv_d`
     spends most of the plant's right-hand side here)."""
     c_f, tau_l, a_f, b_f, cw_g, a_w, b_w, c3, off = k
     if tau <= tau_l:
@@ -143,7 +143,7 @@ def phi_inv_d(dtheta: float, gamma: float, k_f0: float, c_f: float, k_w0: float,
     ``tests/test_compliance.py`` checks the round trip).
     """
     y = abs(dtheta)
-    k = _Consts(gamma, k_f0, c_f, k_w0, c_w, scale, c3)
+    k = _consts(gamma, k_f0, c_f, k_w0, c_w, scale, c3)
     if y == 0.0:
         _, d1, _ = _phi_d2(0.0, k)
         return 0.0, d1, 0.0

@@ -299,8 +299,7 @@ def friction_substeps(p: np.ndarray, h: float, lambda_dt: float) -> int:
         level = (p[K.P_f_c] + p[K.P_fc_delta_1 + j] + p[K.P_f_s] + abs(p[K.P_strib_f_1 + j])
                  + 2.0 * abs(p[K.P_pf_A_1 + j]))
         level *= 1.0 + max(p[K.P_drift_a_1 + j], 0.0)
-        im = p[K.P_I_m] * (p[K.P_motor_inertia_scale_1] if j == 0
-                           else p[K.P_motor_inertia_scale_2])
+        im = p[K.P_I_m] * p[K.P_motor_inertia_scale_1 + j]
         visc = abs(p[K.P_b] + p[K.P_b_delta_1 + j]) / gamma
         lam = max(lam, (abs(level) / p[K.P_eps_w] + visc) / (gamma * im))
     m = h * lam / lambda_dt - 1e-3  # the reference (viscous part 1e-5 of it) gives 10, not 11
@@ -332,8 +331,7 @@ def stiff_substeps(p: np.ndarray, hint: np.ndarray, h: float) -> int:
         c = hint[4 + j]
         if c <= 0.0:
             continue
-        im = p[K.P_I_m] * (p[K.P_motor_inertia_scale_1] if j == 0
-                           else p[K.P_motor_inertia_scale_2])
+        im = p[K.P_I_m] * p[K.P_motor_inertia_scale_1 + j]
         mjj = m11 if j == 0 else j2
         k = 1.0 / c
         if p[K.P_hyst_tau_1 + j] > 0.0:
