@@ -22,7 +22,8 @@ demo: setup  ## build the FMUs, run the paper's experiment, then find a hidden e
 	$(VENV)/bin/mrm-cosim diagnose out/position_friction.csv.gz --json out/diagnosis.json --report out/report
 	$(VENV)/bin/mrm-cosim improve out/position_friction.csv.gz --add position_friction --save-model out/model.toml --json out/improve.json --report out/report
 
-test: setup  ## lint and the test suite (what CI runs)
+test: setup  ## lint and the test suite (what CI runs); installs libtbb12 and chromium if it can
+	bash .ci/sysdeps
 	$(VENV)/bin/ruff check mrm_cosim fmus tests benchmarks
 	$(PY) -m pytest -q
 

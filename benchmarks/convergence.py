@@ -2,7 +2,7 @@
 
 Two trajectories, 50 ms windows, worst error over all windows and the core's cost per sample:
 
-1. the reference experiment (../shared/data, closed loop): the plant starts from its recorded
+1. the reference experiment (tests/data, closed loop): the plant starts from its recorded
    true state at many samples, is driven by the recorded tau_cmd, and is compared with the
    recorded true q_i and tau_f_i (an independent implementation, RK4 with 20 sub-steps);
 2. an open-loop swing under the sinusoidal torque of ``plant_speed.py``, which rings joint 1 up
@@ -15,6 +15,7 @@ The sub-step floor of ``dynamics.stiff_substeps`` (omega dt <= OMEGA_DT) applies
 from __future__ import annotations
 
 import gzip
+import sys
 import time
 from pathlib import Path
 
@@ -26,7 +27,8 @@ from mrm_cosim.plant import simulate_open_loop
 from mrm_cosim.plant.dynamics import simulate
 from mrm_cosim.plant.model import initial_state
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "reference_nominal.csv.gz"
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from refdata import REFERENCE as DATA  # noqa: E402
 
 
 def main() -> None:

@@ -18,6 +18,7 @@ import argparse
 import gzip
 import itertools
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -26,7 +27,9 @@ from scipy.signal import lfilter, lfilter_zi
 
 from mrm_cosim.estimator import METHODS, EstimatorParams, TorqueEstimator, estimate, lowpass_design
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "reference_nominal.csv.gz"
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from refdata import REFERENCE as DATA  # noqa: E402
+
 LP_F = (
     1.0,
     1.5,

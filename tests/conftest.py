@@ -1,23 +1,19 @@
-"""Shared fixtures: the reference experiment of ../shared/data and the built FMUs."""
+"""Suite-wide fixtures: the reference experiment (``tests/refdata.py``) and the built FMUs."""
 
 from __future__ import annotations
 
-import gzip
 from pathlib import Path
 
 import numpy as np
 import pytest
+from refdata import load_reference
 
 REPO = Path(__file__).resolve().parents[1]
-REFERENCE = REPO.parent / "shared" / "data" / "reference_nominal.csv.gz"
 
 
 @pytest.fixture(scope="session")
 def reference() -> np.ndarray:
-    if not REFERENCE.exists():
-        pytest.skip(f"reference experiment not found at {REFERENCE}")
-    with gzip.open(REFERENCE, "rt") as f:
-        return np.genfromtxt(f, delimiter=",", names=True)
+    return load_reference()
 
 
 @pytest.fixture(scope="session")

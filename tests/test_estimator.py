@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import gzip
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 from fmu_helpers import assert_bad_parameter_reported
+from refdata import load_reference
 
 from mrm_cosim.estimator import (
     EstimatorParams,
@@ -23,17 +22,13 @@ from mrm_cosim.estimator.core import lowpass_init, lowpass_step, rarkf_update
 from mrm_cosim.params import ParameterError
 from mrm_cosim.plant.compliance import phi
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "reference_nominal.csv.gz"
 P = EstimatorParams()
 COMP = (P.gamma, P.k_f0, P.c_f, P.k_w0, P.c_w)
 
 
 @pytest.fixture(scope="module")
 def ref() -> np.ndarray:
-    if not DATA.exists():
-        pytest.skip(f"reference experiment not found at {DATA} (expected ../shared/data)")
-    with gzip.open(DATA, "rt") as f:
-        return np.genfromtxt(f, delimiter=",", names=True)
+    return load_reference()
 
 
 def _rms(e: np.ndarray) -> float:

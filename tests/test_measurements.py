@@ -11,12 +11,12 @@ import math
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from refdata import REFERENCE
 
 from mrm_cosim.measurements.io import (
     OPTIONAL,
@@ -30,7 +30,6 @@ from mrm_cosim.measurements.io import (
     load_measurements,
 )
 
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "data" / "reference_nominal.csv.gz"
 N = 6  # data rows of the small file: lines 2..7
 H = 1e-3
 
@@ -86,8 +85,6 @@ def refused(path, *fragments: str) -> str:
 
 
 def test_reference_file_loads_with_all_columns():
-    if not REFERENCE.exists():
-        pytest.skip(f"reference experiment not found at {REFERENCE}")
     d = load_measurements(REFERENCE)
     check_valid(d)
     assert set(d) == set(REQUIRED)
