@@ -6,11 +6,13 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
+import tomllib
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pytest
+import tomli_w
 
 from mrm_cosim.cosim import (
     Master,
@@ -20,6 +22,7 @@ from mrm_cosim.cosim import (
     read_csv,
     write_csv,
 )
+from mrm_cosim.monolithic import run_closed_loop
 
 REPO = Path(__file__).resolve().parents[1]
 SCEN = REPO / "scenarios"
@@ -48,6 +51,26 @@ def _write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
     p = tmp_path / name
     p.write_text(text)
     return p
+
+
+def _write_toml(tmp_path: Path, data: dict, name: str = "s.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(tomli_w.dumps(data))
+    return p
+
+
+def multirate_smoke(stop_time: float | None = None) -> dict:
+    """The smoke scenario as data, at a 0.1 ms communication step: the plant at h_s = 0.1 ms
+    with one RK4 sub-step, controllers and estimators every 10th point (their 1 ms sample)."""
+    data = tomllib.loads((SCEN / "smoke.toml").read_text())
+    data["experiment"]["step"] = 1e-4
+    if stop_time is not None:
+        data["experiment"]["stop_time"] = stop_time
+    comps = data["components"]
+    comps["plant"]["parameters"].update(h_s=1e-4, n_sub=1)
+    for c in ("controller_1", "controller_2", "estimator_1", "estimator_2"):
+        comps[c]["every"] = 10
+    return data
 
 
 def test_scenarios_load_and_check(fmus):
@@ -102,11 +125,7 @@ def test_gauss_seidel_equals_monolithic_loop(smoke_runs):
     range, measured 2e-14) -- differences only from the order of floating-point operations in
     the FMU adapters. The command/estimate rows are shifted by one point: an FMU's output after
     the step from t_k (recorded at t_k+1) is the value computed for t_k."""
-    mono = pytest.importorskip("mrm_cosim.monolithic")
-    try:
-        ref = mono.run_closed_loop(1.0, delay_samples=0)
-    except Exception as exc:  # noqa: BLE001 - the other components may be unfinished
-        pytest.skip(f"monolithic runner not usable: {exc}")
+    ref = run_closed_loop(1.0, delay_samples=0)
     r = smoke_runs["gauss-seidel"]
     for k, col in (("q_1", "plant.q_1"), ("q_2", "plant.q_2"), ("tau_f_1", "plant.tau_f_1"),
                    ("tau_f_2", "plant.tau_f_2")):
@@ -125,16 +144,10 @@ def test_multirate_fine_communication_step(fmus, tmp_path):
     integration step as the 1 ms / 10 sub-step plant), controllers and estimators every 10th
     point (their 1 ms sample); Gauss-Seidel: no loop delay, the same closed loop as at 1 ms to
     integration-order differences."""
-    text = (SCEN / "smoke.toml").read_text()
-    text = text.replace("step = 1e-3 ", "step = 1e-4 ")
-    text = text.replace("parameters = { h_s = 1e-3, n_sub = 10, seed = 0 }",
-                        "parameters = { h_s = 1e-4, n_sub = 1, seed = 0 }")
-    for c in ("controller_1", "controller_2", "estimator_1", "estimator_2"):
-        text = text.replace(f"[components.{c}]\n", f"[components.{c}]\nevery = 10\n")
-    text = text.replace("stop_time = 1.0", "stop_time = 0.5")
-    p = _write(tmp_path, text)
-    sc = load_scenario(p, fmu_dir=fmus)
-    assert sc.step == 1e-4 and sc.components["controller_1"].every == 10
+    data = multirate_smoke(stop_time=0.5)
+    sc = load_scenario(_write_toml(tmp_path, data), fmu_dir=fmus)
+    assert sc.step == 1e-4 and sc.stop_time == 0.5
+    assert sc.components["controller_1"].every == 10
     r = Master(sc, algorithm="gauss-seidel").run()
     assert r.stopped is None and len(r.time) == 5001
     coarse = Master(load_scenario(SCEN / "smoke.toml", fmu_dir=fmus), algorithm="gauss-seidel",
@@ -142,9 +155,9 @@ def test_multirate_fine_communication_step(fmus, tmp_path):
     q_fine = r["plant.q_1"][::10]
     assert np.abs(q_fine - coarse["plant.q_1"]).max() < 1e-3
     # a step that the plant cannot take is refused before running
-    bad = text.replace("h_s = 1e-4, n_sub = 1", "h_s = 1e-3, n_sub = 10")
+    data["components"]["plant"]["parameters"].update(h_s=1e-3, n_sub=10)
     with pytest.raises(ScenarioError, match=r"plant steps 0.0001 s .* h_s = 0.001"):
-        load_scenario(_write(tmp_path, bad, "b.toml"), fmu_dir=fmus)
+        load_scenario(_write_toml(tmp_path, data, "b.toml"), fmu_dir=fmus)
 
 
 BAD_STRUCTURE = """
@@ -303,12 +316,8 @@ def test_compiled_and_python_engines_identical(fmus, tmp_path):
     """The compiled stepping loop does what the Python loop does, bit for bit: both orders,
     and with instances stepping every 10th communication point."""
     smoke = load_scenario(SCEN / "smoke.toml", fmu_dir=fmus)
-    text = (SCEN / "smoke.toml").read_text().replace("step = 1e-3 ", "step = 1e-4 ")
-    text = text.replace("parameters = { h_s = 1e-3, n_sub = 10, seed = 0 }",
-                        "parameters = { h_s = 1e-4, n_sub = 1, seed = 0 }")
-    for c in ("controller_1", "controller_2", "estimator_1", "estimator_2"):
-        text = text.replace(f"[components.{c}]\n", f"[components.{c}]\nevery = 10\n")
-    multirate = load_scenario(_write(tmp_path, text), fmu_dir=fmus)
+    multirate = load_scenario(_write_toml(tmp_path, multirate_smoke()), fmu_dir=fmus)
+    assert multirate.step == 1e-4 and multirate.components["estimator_2"].every == 10
     for sc, stop in ((smoke, 0.3), (multirate, 0.05)):
         for alg in ("jacobi", "gauss-seidel"):
             a = Master(sc, algorithm=alg, stop_time=stop, engine="python").run()

@@ -16,6 +16,8 @@ from mrm_cosim.diagnosis.residuals import estimate_signals, noise_level, residua
 from mrm_cosim.diagnosis.synth import effect_values, synthesize, write_measurements
 from mrm_cosim.params import EFFECT_NAMES, ArmParams, Effects, ParameterError
 
+pytestmark = pytest.mark.slow
+
 DUR = 30.0
 
 
@@ -129,7 +131,8 @@ def test_cli_synth_diagnose_improve(tmp_path):
     imp = json.loads((tmp_path / "i.json").read_text())
     assert imp["reduction"] > 0.7
     arm, eff = load_model(tmp_path / "m.toml")
-    assert eff.kt_scale_1 == pytest.approx(0.88, abs=0.02)
+    true_kt = effect_values("torque_constant")[0]["kt_scale_1"]  # synth's default amplitude
+    assert eff.kt_scale_1 == pytest.approx(true_kt, abs=0.02)
 
 
 @pytest.mark.parametrize("args,match", [
@@ -194,8 +197,14 @@ def test_noise_level_with_several_offsets_is_stable(nominal):
 
 def test_improve_stribeck_right_effect_cuts_the_error_wrong_one_does_not():
     """Stribeck acts near reversals, where the plain equation error held reversal artefacts
-    even for the true model (it gave 0.47-0.58 at best on 60 s files)."""
-    d = synthesize(["stribeck"], seed=3, duration=DUR)  # 0.89 (seeds 1, 2, 5: 0.69-0.79 on 30 s)
-    right = improve(d, ["stribeck"])
-    assert right["reduction"] >= 0.7
+    even for the true model (it gave 0.47-0.58 at best on 60 s files).
+
+    The first three seeds, as they come: on 30 s files the reduction varies with the draw of
+    the trajectory (measured 0.69, 0.79, 0.89); the 70 % target is the mean here, and for
+    every 60 s file in ``benchmarks/diagnosis_table.py``."""
+    reductions = []
+    for seed in (1, 2, 3):
+        d = synthesize(["stribeck"], seed=seed, duration=DUR)
+        reductions.append(improve(d, ["stribeck"])["reduction"])
+    assert min(reductions) >= 0.6 and np.mean(reductions) >= 0.7, reductions
     assert improve(d, ["payload"])["reduction"] < 0.1
