@@ -177,7 +177,6 @@ gc.collect()
 
 def test_loads_and_steps_in_libcosim(plant_fmu):
     """libcosim (a native FMI host) runs the FMU in its own process, as a user would."""
-    pytest.importorskip("libcosimpy")
     got = run_isolated(LIBCOSIM_SCRIPT, plant_fmu)
     assert got["ok"]
     core = PlantStepper.from_values({})

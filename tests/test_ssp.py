@@ -121,7 +121,6 @@ def test_jacobi_equals_libcosim(ssp, ours, tmp_path):
     then every slave steps from the values of the previous point): agreement to round-off.
     Measured: <= 1e-11 of each variable's range over 2 s (the only difference is the
     communication time passed to doStep, integer nanoseconds in libcosim)."""
-    pytest.importorskip("libcosimpy")
     _host("libcosim", ssp, tmp_path / "lc.csv")
     worst = _compare(ours, read_csv(tmp_path / "lc.csv"))
     assert max(worst.values()) <= 1e-9, worst
@@ -135,8 +134,9 @@ def test_jacobi_equals_ecos(ssp, smoke, ours, tmp_path):
     equals ecos to round-off."""
     try:
         import ecospy  # noqa: F401
-    except Exception as exc:  # its binary needs Debian's libtbb12 (.ci/run installs it)
-        pytest.skip(f"ecospy not usable here: {exc}")
+    except ImportError as exc:  # its binary needs Debian's libtbb12 (.ci/sysdeps installs it)
+        pytest.fail(f"ecospy does not import ({exc}): install Debian's libtbb12 "
+                    "(make test does it as root)")
     _host("ecos", ssp, tmp_path / "ec.csv")
     theirs = read_csv(tmp_path / "ec.csv")
     assert max(_compare(ours, theirs).values()) <= 1e-7
