@@ -9,6 +9,7 @@ the end of each description).
 
 from __future__ import annotations
 
+import importlib.util
 import re
 import shutil
 import tempfile
@@ -26,12 +27,18 @@ FMU_SCRIPTS: dict[str, str] = {
 
 
 def fmus_dir() -> Path:
-    """The ``fmus/`` folder of the checkout this package runs from."""
+    """The FMU adapter scripts: ``fmus/`` of the checkout this package runs from, else the
+    copy a plain install carries as ``mrm_cosim.fmu_scripts`` (``pyproject.toml``)."""
     d = Path(__file__).resolve().parents[2] / "fmus"
-    if not d.is_dir():
-        raise FileNotFoundError(f"FMU sources not found at {d}: install mrm-cosim from a checkout"
-                                " (pip install -e .)")
-    return d
+    if (d / next(iter(FMU_SCRIPTS))).is_file():
+        return d
+    spec = importlib.util.find_spec("mrm_cosim.fmu_scripts")
+    if spec is not None and spec.submodule_search_locations:
+        d = Path(next(iter(spec.submodule_search_locations)))
+        if all((d / s).is_file() for s in FMU_SCRIPTS):
+            return d
+    raise FileNotFoundError(f"FMU adapter scripts not found (neither {d} nor the installed "
+                            "mrm_cosim.fmu_scripts): reinstall mrm-cosim")
 
 
 _UNIT_RE = re.compile(r"\s*\[([^\]]+)\]$")
@@ -68,8 +75,8 @@ def add_units(fmu: Path) -> None:
 def build_fmu(script: str, out: Path) -> Path:
     from pythonfmu.builder import FmuBuilder
 
+    src = fmus_dir() / script  # before the folder is made: nothing left behind on failure
     out.mkdir(parents=True, exist_ok=True)
-    src = fmus_dir() / script
     with tempfile.TemporaryDirectory() as tmp:
         path = FmuBuilder.build_FMU(src, dest=tmp)
         target = out / Path(path).name
