@@ -128,7 +128,8 @@ def cmd_export_ssp(args: argparse.Namespace) -> int:
 
     sc = _load(args)
     try:
-        path = export_ssp(sc, args.output, algorithm=args.algorithm, stop_time=args.stop_time)
+        path = export_ssp(sc, args.output, algorithm=args.algorithm, stop_time=args.stop_time,
+                          system_outputs=not args.libcosim)
     except ScenarioError as exc:
         raise UserError(str(exc)) from None
     print(path)
@@ -326,6 +327,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--algorithm", choices=["jacobi", "gauss-seidel"], default=None,
                    help="recorded in the archive's annotation (default: the scenario's)")
     e.add_argument("--stop-time", type=float, default=None, help="stop time (s)")
+    e.add_argument("--libcosim", action="store_true",
+                   help="leave out the system's output connectors, which libcosim refuses")
     e.add_argument("--fmu-dir", default=None,
                    help="folder with the project's FMUs (instead of the scenario's paths)")
     e.add_argument("--build", action="store_true",

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from mrm_cosim.cosim import Master, load_scenario, read_csv
-from mrm_cosim.cosim.ssp import NS, export_ssp, load_ssp
+from mrm_cosim.cosim.ssp import NS, export_ssp, load_ssp, system_connector
 
 REPO = Path(__file__).resolve().parents[1]
 SCEN = REPO / "scenarios"
@@ -34,6 +34,45 @@ def ssp(smoke, tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def ours(smoke):
     return Master(smoke, algorithm="jacobi", stop_time=STOP).run()
+
+
+@pytest.mark.parametrize("scenario", sorted(p.name for p in SCEN.glob("*.toml")))
+def test_every_shipped_scenario_exports_a_schema_valid_ssd(scenario, fmu_dir, tmp_path):
+    """fmpy validates the SSD against the SSP 1.0 schemas it ships (an ``ssc:Annotation``
+    holds one element; connectors, elements and connections in schema order)."""
+    from fmpy.ssp.ssd import read_ssd
+
+    sc = load_scenario(SCEN / scenario, fmu_dir=fmu_dir)
+    path = export_ssp(sc, tmp_path / "s.ssp")
+    ssd = read_ssd(str(path), validate=True)
+    assert [c.name for c in ssd.system.elements] == list(sc.components)
+
+
+def test_recorded_variables_are_system_outputs_and_read_back_without_our_annotation(
+        ssp, smoke, tmp_path):
+    """Generic tools see the results through system-level output connectors; an SSD without
+    the mrm-cosim annotation (as another tool writes it) records exactly those."""
+    with zipfile.ZipFile(ssp) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    root = ET.fromstring(members["SystemStructure.ssd"])
+    system = root.find(f"{{{NS['ssd']}}}System")
+    outs = [c.get("name") for c in system.find(f"{{{NS['ssd']}}}Connectors")]
+    assert outs == [system_connector(i, v) for i, v in smoke.record]
+    to_system = [(c.get("startElement"), c.get("startConnector"))
+                 for c in system.iter(f"{{{NS['ssd']}}}Connection") if not c.get("endElement")]
+    assert to_system == list(smoke.record)
+    for anns in root.iter(f"{{{NS['ssd']}}}Annotations"):
+        for an in list(anns):
+            if an.get("type") == "org.mrm-cosim":
+                anns.remove(an)
+    members["SystemStructure.ssd"] = ET.tostring(root, encoding="utf-8", xml_declaration=True)
+    plain = tmp_path / "plain.ssp"
+    with zipfile.ZipFile(plain, "w") as z:
+        for n, data in members.items():
+            z.writestr(n, data)
+    sc = load_ssp(plain)
+    assert sc.record == smoke.record
+    assert len(sc.connections) == len(smoke.connections)
 
 
 def test_archive_layout(ssp, smoke):

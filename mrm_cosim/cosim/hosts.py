@@ -13,13 +13,30 @@ from __future__ import annotations
 
 import gc
 import json
+import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from mrm_cosim.cosim.ssp import extract_ssp, load_ssp
+from mrm_cosim.cosim.ssp import _EXTRACTED, _cleanup, drop_system_connections, extract_ssp, load_ssp
+
+
+def _component_only_copy(ssp: str | Path) -> Path:
+    """An extracted copy of ``ssp`` without the connections to the system's own connectors:
+    libcosim ("No such node (<xmlattr>.endElement)") and ecos ("No element named: plant")
+    refuse them (libcosimpy 0.0.x, ecospy 0.7)."""
+    src = Path(ssp)
+    if src.is_dir():
+        folder = Path(tempfile.mkdtemp(prefix="mrm-ssp-"))
+        _EXTRACTED.append(str(folder))
+        shutil.copytree(src, folder, dirs_exist_ok=True)
+    else:
+        folder = extract_ssp(src)
+    drop_system_connections(folder / "SystemStructure.ssd")
+    return folder
 
 
 def run_libcosim(ssp: str | Path, stop_time: float | None = None, *,
@@ -32,8 +49,7 @@ def run_libcosim(ssp: str | Path, stop_time: float | None = None, *,
 
     log_output_level(CosimLogLevel.ERROR)
     sc = load_ssp(ssp)
-    folder = Path(ssp) if Path(ssp).is_dir() else extract_ssp(ssp)
-    ex = CosimExecution.from_ssp_file(str(folder))
+    ex = CosimExecution.from_ssp_file(str(_component_only_copy(ssp)))
     stop = sc.stop_time if stop_time is None else stop_time
     n = int(round((stop - sc.start_time) / sc.step))
     idx = {name: ex.slave_index_from_instance_name(name) for name in sc.components}
@@ -83,7 +99,7 @@ def run_ecos(ssp: str | Path, stop_time: float | None = None, *,
     cols = [f"{i}.{v}" for i, v in sc.record]
     ids = [f"{i}::{v}" for i, v in sc.record]
     data = np.zeros((n if record else 0, len(cols)))
-    sim = EcosSimulation(step_size=sc.step, ssp_path=str(Path(ssp).resolve()))
+    sim = EcosSimulation(step_size=sc.step, ssp_path=str(_component_only_copy(ssp)))
     sim.init(parameter_set="initial")
     t0 = time.perf_counter()
     if record:
@@ -128,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     # results are complete; leave without that teardown
     import os
 
+    _cleanup()  # os._exit skips the atexit handler that removes the extracted archives
     sys.stderr.flush()
     os._exit(0)
 

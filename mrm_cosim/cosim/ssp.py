@@ -3,7 +3,8 @@
 :func:`export_ssp` writes a scenario as a standard SSP archive: ``SystemStructure.ssd`` (one
 ``ssd:Component`` per instance, with the scenario's instance names, an ``ssd:Connector`` for
 every input and output of its FMU, the parameter values inline as an ``ssv:ParameterSet`` named
-``initial``, and the connections), the FMUs under ``resources/``, and in
+``initial``, the connections, and every recorded variable as an output connector of the
+system, connected from its component), the FMUs under ``resources/``, and in
 ``ssd:DefaultExperiment`` the start and stop time with the communication step as the Open
 Simulation Platform annotation ``osp:FixedStepAlgorithm baseStepSize`` (libcosim reads it;
 ecos takes the step as an argument). A component stepping every ``n``-th point gets an
@@ -11,9 +12,10 @@ ecos takes the step as an argument). A component stepping every ``n``-th point g
 Gauss-Seidel order, recorded variables); other tools ignore it.
 
 :func:`load_ssp` reads such an archive (or any SSP whose components are FMUs with inline or
-``.ssv`` parameter values) back as a :class:`~mrm_cosim.cosim.scenario.Scenario`. Unlike
-``fmpy.simulate_ssp``, inputs that are neither connected nor given a value simply keep their
-FMU start values.
+``.ssv`` parameter values) back as a :class:`~mrm_cosim.cosim.scenario.Scenario`. Connections to
+and from the system's own connectors (SSPs written by other tools have them) are read as what
+to record and as unconnected inputs. Unlike ``fmpy.simulate_ssp``, inputs that are neither
+connected nor given a value simply keep their FMU start values.
 """
 
 from __future__ import annotations
@@ -56,15 +58,33 @@ def _num(v: float) -> str:
     return repr(float(v))
 
 
+def system_connector(instance: str, variable: str) -> str:
+    """Name of the system-level output connector of a recorded ``instance.variable``."""
+    return f"{instance}_{variable}"
+
+
 def build_ssd(sc: Scenario, sources: dict[str, str], *, algorithm: str | None = None,
-              stop_time: float | None = None) -> bytes:
-    """The ``SystemStructure.ssd`` of ``sc``; ``sources`` maps instance -> path in the archive."""
+              stop_time: float | None = None, system_outputs: bool = True) -> bytes:
+    """The ``SystemStructure.ssd`` of ``sc``; ``sources`` maps instance -> path in the archive.
+
+    ``system_outputs=False`` leaves out the system's output connectors and their connections:
+    libcosim's SSP reader needs both ends of every connection to be components ("No such node
+    (<xmlattr>.endElement)", libcosimpy 0.0.x), and refuses the standard form."""
     infos = check_wiring(sc)
     root = ET.Element(_q("ssd:SystemStructureDescription"), {"version": "1.0",
                                                              "name": sc.name})
     system = ET.SubElement(root, _q("ssd:System"), {"name": sc.name})
     if sc.description:
         system.set("description", sc.description)
+    # the recorded variables as the system's outputs: tools that read only System, Component
+    # and Connection see the results through them
+    sys_out = {rec: system_connector(*rec) for rec in sc.record} if system_outputs else {}
+    if sys_out:
+        sconns = ET.SubElement(system, _q("ssd:Connectors"))
+        for (inst, var), cname in sys_out.items():
+            t = infos[inst].variables[var].type
+            cn = ET.SubElement(sconns, _q("ssd:Connector"), {"name": cname, "kind": "output"})
+            ET.SubElement(cn, _q(f"ssc:{t}"))
     elements = ET.SubElement(system, _q("ssd:Elements"))
     for name, c in sc.components.items():
         info = infos[name]
@@ -101,6 +121,9 @@ def build_ssd(sc: Scenario, sources: dict[str, str], *, algorithm: str | None = 
         ET.SubElement(cons, _q("ssd:Connection"), {
             "startElement": c.src, "startConnector": c.out,
             "endElement": c.dst, "endConnector": c.inp})
+    for (inst, var), cname in sys_out.items():  # no endElement: the system itself
+        ET.SubElement(cons, _q("ssd:Connection"), {
+            "startElement": inst, "startConnector": var, "endConnector": cname})
     stop = sc.stop_time if stop_time is None else stop_time
     de = ET.SubElement(root, _q("ssd:DefaultExperiment"), {"startTime": _num(sc.start_time),
                                                            "stopTime": _num(stop)})
@@ -113,8 +136,9 @@ def build_ssd(sc: Scenario, sources: dict[str, str], *, algorithm: str | None = 
              "recordEvery": str(sc.record_every)}
     if sc.order:
         attrs["order"] = " ".join(sc.order)
-    ET.SubElement(mrm, _q("mrm:Experiment"), attrs)
-    rec = ET.SubElement(mrm, _q("mrm:Record"))
+    # an ssc:Annotation holds exactly one element (SSP 1.0 schema): the record goes inside
+    exp = ET.SubElement(mrm, _q("mrm:Experiment"), attrs)
+    rec = ET.SubElement(exp, _q("mrm:Record"))
     for inst, var in sc.record:
         ET.SubElement(rec, _q("mrm:Variable"), {"name": f"{inst}.{var}"})
     ET.indent(root, "  ")
@@ -122,8 +146,9 @@ def build_ssd(sc: Scenario, sources: dict[str, str], *, algorithm: str | None = 
 
 
 def export_ssp(sc: Scenario, path: str | Path, *, algorithm: str | None = None,
-               stop_time: float | None = None) -> Path:
-    """Write ``sc`` as an SSP 1.0 archive at ``path`` (see the module doc); returns the path."""
+               stop_time: float | None = None, system_outputs: bool = True) -> Path:
+    """Write ``sc`` as an SSP 1.0 archive at ``path`` (see the module doc and
+    :func:`build_ssd` for ``system_outputs``); returns the path."""
     path = Path(path)
     if stop_time is not None and stop_time <= sc.start_time:
         raise ScenarioError(sc.source, [f"stop time {stop_time!r} is not after the start time"
@@ -141,7 +166,8 @@ def export_ssp(sc: Scenario, path: str | Path, *, algorithm: str | None = None,
                 n += 1
             files[p] = arc
         sources[name] = files[p]
-    ssd = build_ssd(sc, sources, algorithm=algorithm, stop_time=stop_time)
+    ssd = build_ssd(sc, sources, algorithm=algorithm, stop_time=stop_time,
+                    system_outputs=system_outputs)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".part")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
@@ -176,6 +202,17 @@ def extract_ssp(path: str | Path, dest: str | Path | None = None) -> Path:
     with zipfile.ZipFile(path) as z:
         z.extractall(dest)
     return dest
+
+
+def drop_system_connections(ssd: Path) -> None:
+    """Rewrite an extracted ``SystemStructure.ssd`` without connections to or from the
+    system's own connectors, for libcosim (see :func:`build_ssd`)."""
+    tree = ET.parse(ssd)
+    for cons in tree.getroot().iter(_q("ssd:Connections")):
+        for c in list(cons):
+            if not c.get("startElement") or not c.get("endElement"):
+                cons.remove(c)
+    tree.write(ssd, encoding="utf-8", xml_declaration=True)
 
 
 def _params(pset: ET.Element) -> dict[str, float | int | bool]:
@@ -236,9 +273,16 @@ def load_ssp(path: str | Path, *, step: float | None = None) -> Scenario:
                 every_hint[name] = float(hint.get("value"))
         comps[name] = Component(name, fmu, params)
     conns = []
+    to_system: list[tuple[str, str]] = []
     for c in system.iter(_q("ssd:Connection")):
-        conns.append(Connection(c.get("startElement", ""), c.get("startConnector", ""),
-                                c.get("endElement", ""), c.get("endConnector", "")))
+        src, dst = c.get("startElement", ""), c.get("endElement", "")
+        if not dst:  # to a connector of the system: an output of the whole system
+            if src:
+                to_system.append((src, c.get("startConnector", "")))
+            continue
+        if not src:  # from a system input: nothing drives it here, the FMU's start value holds
+            continue
+        conns.append(Connection(src, c.get("startConnector", ""), dst, c.get("endConnector", "")))
     de = root.find(_q("ssd:DefaultExperiment"))
     start = float(de.get("startTime", 0.0)) if de is not None else 0.0
     stop = de.get("stopTime") if de is not None else None
@@ -267,7 +311,7 @@ def load_ssp(path: str | Path, *, step: float | None = None) -> Scenario:
         if name in comps:
             comps[name].every = max(1, round(hint / h))
     if not record:
-        record = list(dict.fromkeys((c.src, c.out) for c in conns))
+        record = to_system or list(dict.fromkeys((c.src, c.out) for c in conns))
     algorithm = mrm_exp.get("algorithm", "jacobi") if mrm_exp is not None else "jacobi"
     order = (mrm_exp.get("order").split() if mrm_exp is not None and mrm_exp.get("order")
              else None)
