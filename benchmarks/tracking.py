@@ -1,4 +1,4 @@
-"""Tracking benchmark of the decentralized controller (MODEL.md section 7), in process.
+"""Tracking benchmark of the decentralized controller (docs/model.md section 7), in process.
 
 Closed loop of :func:`mrm_cosim.monolithic.run_closed_loop` on the paper's experiment (0.5 rad,
 0.5 Hz sinusoids on both joints, 1 s smooth start), RARKF torque estimate (method 4) unless

@@ -1,4 +1,4 @@
-"""DecentralizedController: one joint's robust controller (MODEL.md section 7) as an FMU.
+"""DecentralizedController: one joint's robust controller (docs/model.md section 7) as an FMU.
 
 A thin adapter over :class:`mrm_cosim.controller.JointController`: inputs and outputs are the
 ``CONTROLLER_*`` ports of ``mrm_cosim.ports``, the parameters every field of
@@ -17,7 +17,7 @@ from mrm_cosim.fmi.slave import declare, fast_get_real, fast_set_real, report_er
 
 class DecentralizedController(Fmi2Slave):
     author = "mrm-cosim"
-    description = "Decentralized robust joint controller with torque feedback (MODEL.md 7)"
+    description = "Decentralized robust joint controller, torque feedback (docs/model.md section 7)"
 
     get_real = fast_get_real
     set_real = fast_set_real

@@ -1,4 +1,4 @@
-"""MRMPlant: the 2-DOF harmonic-drive arm of MODEL.md as an FMI 2.0 co-simulation slave.
+"""MRMPlant: the 2-DOF harmonic-drive arm of docs/model.md as an FMI 2.0 co-simulation slave.
 
 A thin adapter over :class:`mrm_cosim.plant.stepper.PlantStepper`: the ports are those of
 ``mrm_cosim.ports``, the parameters every field of ``ArmParams`` and ``Effects`` plus the initial
@@ -15,7 +15,7 @@ from mrm_cosim.plant.stepper import OUTPUT_NAMES, PlantStepper
 
 class MRMPlant(Fmi2Slave):
     author = "mrm-cosim"
-    description = "2-DOF modular robot manipulator with harmonic-drive joints (MODEL.md)"
+    description = "2-DOF modular robot manipulator with harmonic-drive joints (docs/model.md)"
 
     set_real = fast_set_real
 

@@ -1,4 +1,4 @@
-"""RarkfEstimator: per-joint joint-torque estimator (MODEL.md sections 2 and 6) as an FMI 2.0
+"""RarkfEstimator: per-joint joint-torque estimator (docs/model.md sections 2 and 6) as an FMI 2.0
 co-simulation slave.
 
 A thin adapter over :class:`mrm_cosim.estimator.EstimatorStepper`: inputs ``theta_meas``,
@@ -17,7 +17,7 @@ from mrm_cosim.fmi.slave import declare, fast_get_real, fast_set_real, report_er
 
 class RarkfEstimator(Fmi2Slave):
     author = "mrm-cosim"
-    description = "Per-joint torque estimator from dual encoders: RARKF and baselines (MODEL.md)"
+    description = "Joint-torque estimator from dual encoders, RARKF and baselines (docs/model.md 6)"
 
     get_real = fast_get_real
     set_real = fast_set_real

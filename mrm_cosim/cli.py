@@ -299,7 +299,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default="build/fmus", help="output folder (default build/fmus)")
     b.set_defaults(func=cmd_build)
     r = sub.add_parser("replay", help="drive the plant with a measurement file's tau_cmd")
-    r.add_argument("data", help="measurement file (.csv or .csv.gz, MEASUREMENTS.md)")
+    r.add_argument("data", help="measurement file (.csv or .csv.gz, docs/measurements.md)")
     r.add_argument("--stop-time", type=float, default=None, help="seconds to replay (all)")
     r.add_argument("--out", default="out/replay", help="output folder (default out/replay)")
     r.set_defaults(func=cmd_replay)
@@ -351,7 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
                             ("diagnose", cmd_diagnose, "rank the candidate missing effects"),
                             ("improve", cmd_improve, "add effects, fit them, show the error fall")):
         d = sub.add_parser(name, help=hlp)
-        d.add_argument("data", help="measurement file (.csv or .csv.gz, MEASUREMENTS.md)")
+        d.add_argument("data", help="measurement file (.csv or .csv.gz, docs/measurements.md)")
         d.add_argument("--model", default=None, help="model file from improve --save-model")
         d.add_argument("--json", default=None, help="write the result as JSON to this file")
         d.add_argument("--report", default=None, help="write pictures to this folder")

@@ -1,12 +1,13 @@
 """In-process closed loop, no FMI: plant -> estimator -> controller -> plant.
 
 :func:`run_closed_loop` is the reference against which the co-simulations are compared. Timing
-follows MEASUREMENTS.md: the sensors are sampled at ``t_k``; each joint's estimator turns them
-into ``tau_hat_k``; each joint's controller computes ``tau_cmd_k`` from its own signals at
-``t_k``; the plant holds ``tau_cmd_(k - d)`` over ``[t_k, t_k+1]``, ``d = delay_samples``
-(``d = 0``: the computation is taken as instantaneous; a Jacobi co-simulation adds ``d >= 1``).
+follows docs/measurements.md section 2: the sensors are sampled at ``t_k``; each joint's
+estimator turns them into ``tau_hat_k``; each joint's controller computes ``tau_cmd_k`` from its
+own signals at ``t_k``; the plant holds ``tau_cmd_(k - d)`` over ``[t_k, t_k+1]``,
+``d = delay_samples`` (``d = 0``: the computation is taken as instantaneous; a Jacobi
+co-simulation adds ``d >= 1``).
 
-Estimator: ``mrm_cosim.estimator`` (MODEL.md section 6) when it is installed, selected by
+Estimator: ``mrm_cosim.estimator`` (docs/model.md section 6) when it is installed, selected by
 ``estimator_method``; otherwise (or with ``estimator_method = 0``) the stand-in
 :class:`StandInEstimator`, eq. (13) followed by a first-order low-pass.
 """
@@ -108,8 +109,8 @@ def controller_params_for(
 
 
 def make_estimator(method: int, arm: ArmParams, joint: int) -> Any:
-    """The torque estimator of one joint: the project's (MODEL.md 6) if installed, else the
-    stand-in. ``method = 0`` forces the stand-in."""
+    """The torque estimator of one joint: the project's (docs/model.md section 6) if
+    installed, else the stand-in. ``method = 0`` forces the stand-in."""
     if method:
         try:
             from mrm_cosim.estimator import EstimatorParams, TorqueEstimator
@@ -134,7 +135,7 @@ def run_closed_loop(
     n_sub: int = N_SUB,
     stop_on_divergence: bool = True,
 ) -> dict[str, np.ndarray]:
-    """Simulate the closed loop of MODEL.md sections 5-7 from hanging rest.
+    """Simulate the closed loop of docs/model.md sections 5-7 from hanging rest.
 
     Parameters
     ----------

@@ -1,8 +1,8 @@
-"""Plant parameters: the reference arm of MODEL.md and the optional physical effects.
+"""Plant parameters: the reference arm of docs/model.md and the optional physical effects.
 
 Two frozen dataclasses, both flat so that every field is also the name of an FMU parameter:
 
-* :class:`ArmParams` -- the reference model (MODEL.md sections 1-5), defaults equal to
+* :class:`ArmParams` -- the reference model (docs/model.md sections 1-5), defaults equal to
   ``reference_mrm2.toml``. Both joints are the same harmonic-drive module type, so the joint
   fields are shared by joint 1 and joint 2, as in the TOML file.
 * :class:`Effects` -- the effects library (``mrm_cosim/plant/effects.py`` documents the physics),
@@ -69,7 +69,7 @@ NONNEG = dict(lo=0.0, lo_open=False)
 
 @dataclass(frozen=True)
 class ArmParams:
-    """Reference 2-DOF arm with harmonic-drive joints (MODEL.md, ``reference_mrm2.toml``)."""
+    """Reference 2-DOF arm with harmonic-drive joints (docs/model.md, ``reference_mrm2.toml``)."""
 
     # [arm]
     g: float = param(9.81, "m/s2", "gravity, vertical plane, q = 0 hanging down", **NONNEG)

@@ -62,7 +62,7 @@ ESTIMATOR_OUTPUTS: list[Port] = [
          "Integer"),
 ]
 
-# --- decentralized joint controller (one FMU instance per joint), MODEL.md section 7 ---
+# --- decentralized joint controller (one FMU instance per joint), docs/model.md section 7 ---
 CONTROLLER_INPUTS: list[Port] = [
     Port("theta_meas", "input", "rad", "motor encoder of this joint (motor shaft)"),
     Port("q_meas", "input", "rad", "link encoder of this joint"),

@@ -1,4 +1,4 @@
-"""Desired joint trajectories: sums of sinusoids with a smooth start (MODEL.md section 7).
+"""Desired joint trajectories: sums of sinusoids with a smooth start (docs/model.md section 7).
 
 Per joint ``i``::
 
@@ -7,7 +7,7 @@ Per joint ``i``::
 
 ``s`` is the quintic smooth step (``s, s', s''`` are 0 at ``t = 0`` and ``s = 1, s' = s'' = 0``
 at ``t_ramp``), so ``q_d, q_d_dot, q_d_ddot`` all start at 0 whatever the phases: the arm starts
-hanging at rest (MODEL.md section 5) without a jump. Derivatives are exact (product rule).
+hanging at rest (docs/model.md section 5) without a jump. Derivatives are exact (product rule).
 
 The default is the paper's experiment (its Figs. 7-8): a 0.5 rad sinusoid on each joint; the
 paper does not give the frequency, 0.5 Hz is used, with a 1 s ramp.

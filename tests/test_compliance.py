@@ -1,4 +1,4 @@
-"""Compliance map phi (MODEL.md section 2) and its inverse."""
+"""Compliance map phi (docs/model.md section 2) and its inverse."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Controller (MODEL.md section 7), trajectory and closed loop: fast checks (< 60 s)."""
+"""Controller (docs/model.md section 7), trajectory and closed loop: fast checks (< 60 s)."""
 
 from __future__ import annotations
 

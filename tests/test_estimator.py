@@ -1,4 +1,4 @@
-"""Torque estimators (MODEL.md sections 2 and 6): core, accuracy on the reference data, FMU."""
+"""Torque estimators (docs/model.md sections 2 and 6): core, accuracy on the reference data, FMU."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The plant core against MODEL.md sections 2-5 and the reference experiment."""
+"""The plant core against docs/model.md sections 2-5 and the reference experiment."""
 
 import math
 
@@ -16,7 +16,7 @@ NO_FRICTION = ARM.replace(f_c=0.0, f_s=0.0, b=0.0)
 
 
 def energy(x: np.ndarray, arm: ArmParams) -> float:
-    """T + V_gravity + U_1 + U_2 of MODEL.md section 4."""
+    """T + V_gravity + U_1 + U_2 of docs/model.md section 4."""
     p = pack(arm)
     m11, m12, m22, *_ = link_terms(x[1], x[4], x[5], x[0], p)
     qd = x[4:6]
@@ -48,7 +48,7 @@ def test_energy_conserved_without_friction_and_torque():
 
 
 def _equilibrium(q: np.ndarray, arm: ArmParams):
-    """Motor angles and torques that hold the arm still at link angles q (MODEL.md 4)."""
+    """Motor angles and torques that hold the arm still at q (docs/model.md section 4)."""
     p = pack(arm)
     *_, g1, g2 = link_terms(q[1], 0.0, 0.0, q[0], p)
     tau_f = np.array([g1, g2])

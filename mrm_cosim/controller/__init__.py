@@ -1,4 +1,4 @@
-"""Decentralized robust joint controller (MODEL.md section 7) and its PD baseline."""
+"""Decentralized robust joint controller (docs/model.md section 7) and its PD baseline."""
 
 from mrm_cosim.controller.law import JointController, phi, ultimate_bound
 from mrm_cosim.controller.params import (

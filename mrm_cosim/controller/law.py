@@ -1,10 +1,10 @@
-"""Decentralized joint controller: the robust law of MODEL.md section 7 and a PD baseline.
+"""Decentralized joint controller: the robust law of docs/model.md section 7 and a PD baseline.
 
 One :class:`JointController` per joint, local signals only (its two encoders, its torque
 estimate ``tau_hat``, its desired trajectory). Plain Python floats, no numpy in the hot path: a
 call costs about 10 us (``benchmarks/tracking.py`` prints the median).
 
-The law (paper eqs. (36)-(48), MODEL.md section 7), in motor-shaft Nm::
+The law (paper eqs. (36)-(48), docs/model.md section 7), in motor-shaft Nm::
 
     e = q - q_d,  r = e_dot + lam e,  a = q_d_ddot - 2 lam e_dot - lam^2 e               (38)
     tau = tau_lp / gamma + f_hat(w) + I_m gamma a - k_r r - k_i int r dt - m_v w_dot     (41)
@@ -38,7 +38,7 @@ differentiated by backward difference and a first-order low-pass at ``f_v``. The
 * ``FEEDBACK_MOTOR``: ``theta_meas / gamma`` (collocated, blind to the torsion);
 * ``FEEDBACK_CORRECTED``: ``theta_meas / gamma + e_ke(theta_meas) - phi(tau_lp)``, the motor
   angle corrected by the nominal kinematic error and by the torsion of the estimated torque
-  (MODEL.md section 2: ``q = theta / gamma + e_ke(theta) - phi(tau_f)``).
+  (docs/model.md section 2: ``q = theta / gamma + e_ke(theta) - phi(tau_f)``).
 
 The default is ``FEEDBACK_CORRECTED``: measured in closed loop (``benchmarks/tracking.py``), it is
 the only one of the three that brings the true link error to the 1e-4 rad level (see the report
@@ -66,7 +66,7 @@ _ATAN3 = math.atan(3.0)
 
 
 def phi(tau: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float) -> float:
-    """Link-side torsion of a transmitted torque, MODEL.md section 2 / paper eq. (12).
+    """Link-side torsion of a transmitted torque, docs/model.md section 2 / paper eq. (12).
 
     Plain-Python copy of :func:`mrm_cosim.plant.compliance.phi` (no numba in the controller);
     ``tests/test_controller.py`` checks that both agree.
@@ -87,7 +87,7 @@ def _sat(x: float) -> float:
 
 
 class JointController:
-    """The controller of one joint (MODEL.md section 7); state is explicit and per instance.
+    """The controller of one joint (docs/model.md section 7); state is explicit and per instance.
 
     Parameters
     ----------
@@ -97,8 +97,9 @@ class JointController:
     Notes
     -----
     :meth:`step` is called once per sample ``params.h`` with the sensors sampled at ``t_k``; it
-    returns ``tau_cmd_k``, to be held over ``[t_k, t_k+1]`` (MEASUREMENTS.md timing). After a
-    call the attributes ``q_fb, e, e_dot, r, w, tau_lp`` hold that sample's internal signals.
+    returns ``tau_cmd_k``, to be held over ``[t_k, t_k+1]`` (docs/measurements.md section 2).
+    After a call the attributes ``q_fb, e, e_dot, r, w, tau_lp`` hold that sample's internal
+    signals.
     """
 
     __slots__ = (
@@ -169,7 +170,7 @@ class JointController:
         return q
 
     def friction(self, w: float) -> float:
-        """Nominal friction ``f_hat(w)`` of MODEL.md section 3 (motor shaft, Nm)."""
+        """Nominal friction ``f_hat(w)`` of docs/model.md section 3 (motor shaft, Nm)."""
         p = self.p
         return (p.f_c + p.f_s * math.exp(-p.f_tau * w * w)) * math.tanh(w / p.eps_w) + p.b * w
 
@@ -189,7 +190,8 @@ class JointController:
         theta_meas, q_meas
             Motor encoder (rad, motor shaft) and link encoder (rad) at ``t_k``.
         tau_hat
-            Estimated flexspline torque (Nm, link side), e.g. the RARKF output of MODEL.md 6.
+            Estimated flexspline torque (Nm, link side), e.g. the RARKF output
+            (docs/model.md section 6).
         q_d, q_d_dot, q_d_ddot
             Desired link angle, speed and acceleration at ``t_k``.
 

@@ -1,4 +1,4 @@
-"""Parameters of the decentralized joint controller (MODEL.md section 7, paper eqs. (36)-(48)).
+"""Parameters of the decentralized joint controller (docs/model.md section 7, paper eqs. (36)-(48)).
 
 :class:`ControllerParams` is flat (every field is also an FMU parameter of
 ``fmus/decentralized_controller.py``), frozen, and carries unit, description and allowed range
@@ -39,7 +39,7 @@ _ARM = ArmParams()
 
 @dataclass(frozen=True)
 class ControllerParams:
-    """Gains, filters and nominal model of one joint's controller (MODEL.md section 7).
+    """Gains, filters and nominal model of one joint's controller (docs/model.md section 7).
 
     Units: angles in rad of the joint (link side) unless "motor shaft" is said; torques in Nm
     at the motor shaft (the controller's output ``tau_cmd`` is a motor torque); ``r`` in rad/s.

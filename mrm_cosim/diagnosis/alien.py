@@ -1,17 +1,17 @@
 """Synthetic data with effects in *other forms* than the plant's own (for robustness checks).
 
-The vocabulary's words are classes of physics (MEASUREMENTS.md): data may come from a form that
-the tools do not implement. This module makes such data with the same arm, sensors and closed
-loop as :mod:`~mrm_cosim.diagnosis.synth`, but with the effect written differently: Bouc-Wen or
-Maxwell-slip hysteresis instead of Dahl, a hard or a soft dead zone instead of the smooth one,
+The vocabulary's words are classes of physics (docs/measurements.md section 4): data may come from a
+form that the tools do not implement. This module makes such data with the same arm, sensors and
+closed loop as :mod:`~mrm_cosim.diagnosis.synth`, but with the effect written differently: Bouc-Wen
+or Maxwell-slip hysteresis instead of Dahl, a hard or a soft dead zone instead of the smooth one,
 Stribeck excesses of exponential or Lorentzian shape, cogging with several harmonics, a friction
 bump or step in the joint position, friction drifting linearly or as a sigmoid in time, ...
 
 The plant is not modified: the alternative terms are added to the plant's own right-hand side
 (:func:`mrm_cosim.plant.dynamics.rhs`, with the plant's effects off) as extra generalized forces
-``dF`` of MODEL.md's ``A(q) x_ddot = F`` (solved for the accelerations the same way), with extra
-states for the memory of the hysteresis forms. Forms that only change parameters of the plant
-(a payload off the tool point, a wave-generator stiffness) use :class:`ArmParams`; a current
+``dF`` of ``A(q) x_ddot = F`` (docs/model.md section 4, solved for the accelerations the same way),
+with extra states for the memory of the hysteresis forms. Forms that only change parameters of the
+plant (a payload off the tool point, a wave-generator stiffness) use :class:`ArmParams`; a current
 sensor with another scale changes the current column. Integration: RK4, 10 sub-steps per sample.
 """
 

@@ -305,7 +305,7 @@ def save_model(path: str | Path, arm: ArmParams, effects: Effects) -> Path:
     reference. ``compare``, ``diagnose``, ``improve`` (``--model``) and FMU parameters take it."""
     path = Path(path)
     ref_a, ref_e = ArmParams(), Effects()
-    lines = ["# mrm-cosim model: differences from the reference arm (MODEL.md)", "[arm]"]
+    lines = ["# mrm-cosim model: differences from the reference arm (docs/model.md)", "[arm]"]
     lines += [f"{f.name} = {getattr(arm, f.name)!r}" for f in fields(ArmParams)
               if getattr(arm, f.name) != getattr(ref_a, f.name)]
     lines += ["", "[effects]"]

@@ -1,7 +1,7 @@
-"""Equation-error residuals of the dual-encoder arm (MODEL.md section 4), per cause.
+"""Equation-error residuals of the dual-encoder arm (docs/model.md section 4), per cause.
 
 With the encoders smoothed and differentiated without phase lag (Savitzky-Golay), every sample
-gives the state ``x`` and the accelerations ``a`` of MODEL.md's ``A(q) x_ddot = F``. The force
+gives the state ``x`` and the accelerations ``a`` of docs/model.md's ``A(q) x_ddot = F``. The force
 residual of a model is ``R = A(q) a - F(x, tau_m)`` (the model's own kernel computes ``F``):
 
 * rows 1-2, **link side**: transmitted torque minus link dynamics and gravity (Nm);
@@ -123,7 +123,7 @@ def _force_residual(x: np.ndarray, acc: np.ndarray, tau_cmd: np.ndarray, t: np.n
         e1 = acc[k, 1] - dx[5]
         e2 = acc[k, 2] - dx[6]
         e3 = acc[k, 3] - dx[7]
-        # R = A(q) (a_meas - a_model), A as in MODEL.md section 4
+        # R = A(q) (a_meas - a_model), A as in docs/model.md section 4
         out[k, 0] = (m11 + im2) * e0 + m12 * e1 + im2 * e3
         out[k, 1] = m12 * e0 + m22 * e1
         out[k, 2] = im1 * e2

@@ -1,7 +1,8 @@
 """Synthetic measurement files from the plant, with hidden effects (``mrm-cosim synth``).
 
 The arm tracks a sum of sinusoids on both joints under a motor-side PD controller with gravity
-feed-forward (as the reference experiment of ``../shared/data`` was made), so that the data hold
+feed-forward (as the reference experiment ``tests/data/reference_nominal.csv.gz`` was made),
+so that the data hold
 velocity reversals, a range of positions and torques and many motor revolutions. The effects are
 set from one relative ``amplitude`` (1 = the medium level of :data:`MEDIUM`).
 """

@@ -1,4 +1,4 @@
-"""Joint-torque estimation from dual encoders (MODEL.md sections 2 and 6).
+"""Joint-torque estimation from dual encoders (docs/model.md sections 2 and 6).
 
 * :func:`tau_meas` -- eq. (13) with the full inverse compliance;
 * :class:`TorqueEstimator` -- one joint, one interface for every method (0 unfiltered,

@@ -3,7 +3,7 @@
 Every filter is written as ``predict``/``update`` functions that take the state and return the
 new state (the style of filterpy), so that the per-joint object of
 :mod:`mrm_cosim.estimator.estimator` only holds the state and the FMU adapter only copies
-values. Equation numbers ``(n)`` are the paper's, as used in ``shared/spec/MODEL.md``.
+values. Equation numbers ``(n)`` are the paper's, as used in ``docs/model.md``.
 No FMI import here, and no numpy in the per-sample functions (they run once per sample and
 per joint; plain floats are several times faster than numpy scalars).
 """
@@ -42,7 +42,7 @@ def tau_meas(
     theta_meas, q_meas : float
         Motor encoder (rad, motor shaft) and link encoder (rad).
     gamma, k_f0, c_f, k_w0, c_w : float
-        Compliance of MODEL.md section 2 (eqs. (8)-(12)).
+        Compliance of docs/model.md section 2 (eqs. (8)-(12)).
     guess : float
         A nearby solution (e.g. the previous sample's value) to shorten the Newton iteration;
         0 for none. It changes the result only in the last bits.
@@ -55,7 +55,7 @@ def tau_meas(
     Notes
     -----
     The wave-generator torque inside ``phi`` is taken self-consistently as ``tau / gamma``
-    (MODEL.md section 2), so ``phi^-1`` is exact: this equals the paper's closed form (13)
+    (docs/model.md section 2), so ``phi^-1`` is exact: this equals the paper's closed form (13)
     evaluated with ``tau_w`` known exactly, and, unlike (13), has no ``tan`` singularity (the
     flexspline law is continued linearly beyond ``tau_L``).
     """
@@ -77,12 +77,12 @@ def tau_meas_np(
 
 
 def ke_model(theta: float, A_ke: float, phi_ke: float) -> float:
-    """Kinematic error of MODEL.md section 2: ``e_ke = A_ke sin(2 theta + phi_ke)`` (rad, link)."""
+    """Kinematic error ``e_ke = A_ke sin(2 theta + phi_ke)`` (rad), docs/model.md section 2.5."""
     return A_ke * math.sin(2.0 * theta + phi_ke)
 
 
 # --------------------------------------------------------------------------------------------
-# Kalman filter, AREKF and RARKF, MODEL.md section 6, eqs. (14)-(33)
+# Kalman filter, AREKF and RARKF, docs/model.md section 6, eqs. (14)-(33)
 
 
 def beta(current: float, sigma: float) -> float:
@@ -119,7 +119,7 @@ def rarkf_update(
     sigma: float,
     robust: bool = True,
 ) -> tuple[float, float, float, int]:
-    """RARKF update, exactly MODEL.md section 6.
+    """RARKF update, exactly docs/model.md section 6.
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Per-joint torque estimator: one object, one interface, six methods (MODEL.md sections 2, 6).
+"""Per-joint torque estimator: one object, one interface, six methods (docs/model.md sections 2, 6).
 
 ``TorqueEstimator(params).step(theta_meas, q_meas, current) -> (tau_hat, tau_meas, mode)``
 runs one sample; :func:`estimate` runs a whole record. Methods (``EstimatorParams.method``):
@@ -7,9 +7,9 @@ runs one sample; :func:`estimate` runs a whole record. Methods (``EstimatorParam
 1. second-order low-pass ``omega^2 / (s^2 + 2 zeta omega s + omega^2)``, ZOH-discretized;
 2. standard Kalman filter, random walk ``x = tau_f`` with ``W, V``;
 3. AREKF: the RARKF with ``beta = 1`` (its ref. [10]);
-4. RARKF exactly as MODEL.md section 6 (``beta_k`` from the current, eq. (31));
+4. RARKF exactly as docs/model.md section 6 (``beta_k`` from the current, eq. (31));
 5. the project's method: the kinematic-error ripple ``e_ke(theta) = A_ke sin(2 theta +
-   phi_ke)`` (2 cycles per motor revolution, MODEL.md section 2) is added back to the encoder
+   phi_ke)`` (2 cycles per motor revolution, docs/model.md section 2) is added back to the encoder
    torsion before the inversion, the residual ripple coefficients are refined on line by
    recursive least squares on the differenced torsion (``ke_adapt``), and the compensated
    measurement, whose error is now essentially link-encoder quantization, is filtered by a

@@ -1,4 +1,4 @@
-"""Parameters of the per-joint torque estimator (MODEL.md sections 2 and 6).
+"""Parameters of the per-joint torque estimator (docs/model.md sections 2 and 6).
 
 :class:`EstimatorParams` is flat so that every field is also the name of an FMU parameter of
 ``fmus/rarkf_estimator.py``. The compliance fields default to the reference joint of
@@ -8,7 +8,7 @@ to values tuned on the reference experiment and the paper's closed loop (see *Tu
 Tuning (``benchmarks/estimator_accuracy.py --closed-loop 80 --tune`` repeats it): ONE set of
 values for both joints (the joints are the same module type, and the FMU is one per joint with
 the same defaults) and both data sets, the reference experiment
-``shared/data/reference_nominal.csv.gz`` (20 s, PD-controlled arm) and the paper's closed loop
+``tests/data/reference_nominal.csv.gz`` (20 s, PD-controlled arm) and the paper's closed loop
 ``mrm_cosim.monolithic.run_closed_loop(80.0)`` (RARKF with these defaults in the loop); objective:
 the worst (data set, joint) ratio of the RMS error vs true ``tau_f`` to that data set's and
 joint's own best-tuned low-pass (grid f 1..200 Hz x zeta 0.5..50; it reaches the first-order limit
@@ -124,7 +124,7 @@ class EstimatorParams:
         "5 RARKF on kinematic-error-compensated torsion",
     )
     robust: int = _i(1, "1: robust branch of the AREKF/RARKF enabled; 0: never taken (= Kalman)")
-    # --- harmonic drive compliance (MODEL.md section 2), defaults = reference joint
+    # --- harmonic drive compliance (docs/model.md section 2), defaults = reference joint
     gamma: float = param(_ARM.gamma, "1", "harmonic-drive reduction ratio", lo=1.0, lo_open=False)
     k_f0: float = param(_ARM.k_f0, "N.m/rad", "flexspline stiffness at zero torque", **POS)
     c_f: float = param(_ARM.c_f, "1/(N.m)", "flexspline stiffening", **POS)
@@ -134,7 +134,7 @@ class EstimatorParams:
     A_ke: float = param(_ARM.A_ke, "rad", "kinematic error amplitude, link side", **NONNEG)
     phi_ke: float = param(_ARM.phi_ke, "rad", "kinematic error phase")
     h_s: float = param(_ARM.h_s, "s", "sample period", **POS)
-    # --- Kalman / AREKF / RARKF (methods 2, 3, 4), MODEL.md section 6
+    # --- Kalman / AREKF / RARKF (methods 2, 3, 4), docs/model.md section 6
     W: float = param(
         1e-7, "N.m2", "process-noise variance of the torque random walk, per sample", **POS
     )

@@ -1,4 +1,4 @@
-"""Measurement files (MEASUREMENTS.md): strict loading, and comparison with the model."""
+"""Measurement files (docs/measurements.md): strict loading, and comparison with the model."""
 
 from mrm_cosim.measurements.io import REQUIRED, MeasurementError, load_measurements
 

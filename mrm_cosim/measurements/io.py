@@ -1,4 +1,4 @@
-"""Strict reader of measurement files (MEASUREMENTS.md "File format").
+"""Strict reader of measurement files (docs/measurements.md section 1).
 
 A file is plain CSV or gzip-compressed CSV (``.csv.gz``), UTF-8 (a byte-order mark is accepted),
 comma separated, with one header row; LF, CRLF and CR line endings, quoted fields (as the
@@ -49,7 +49,7 @@ _SHOW_MAX = 40
 
 
 class MeasurementError(ValueError):
-    """A measurement file that breaks a rule of MEASUREMENTS.md (one-line message)."""
+    """A file that breaks a rule of docs/measurements.md section 3 (one-line message)."""
 
     def __init__(self, message: str) -> None:
         # a safety net: every value is repr'd where it is put into a message, but no message
@@ -257,7 +257,8 @@ def load_measurements(path: str | Path) -> dict[str, np.ndarray]:
     The dict holds the required columns and those optional ones the file has, in file order;
     other columns are not returned (see :func:`extra_columns`). Raises
     :class:`MeasurementError` (one line naming the line, header = line 1, and the column) when
-    the file breaks a rule of MEASUREMENTS.md; never any other exception for what the file holds.
+    the file breaks a rule of docs/measurements.md section 3; never any other exception for
+    what the file holds.
     """
     path = Path(path)
     p = _name(path)

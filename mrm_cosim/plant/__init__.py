@@ -1,5 +1,5 @@
-"""Harmonic-drive arm plant: compliance (MODEL.md 2), friction (3), dynamics (4), sensors (5),
-and the effects library."""
+"""Harmonic-drive arm plant: compliance, friction, dynamics, sensors (docs/model.md sections
+2-5), and the effects library (section 8)."""
 
 from mrm_cosim.plant.model import DivergenceError, Plant, initial_state, simulate_open_loop
 

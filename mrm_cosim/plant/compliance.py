@@ -1,4 +1,4 @@
-"""Harmonic-drive compliance (MODEL.md section 2, paper eqs. (8)-(13)).
+"""Harmonic-drive compliance (docs/model.md section 2, paper eqs. (8)-(13)).
 
 The link-side torsion produced by a transmitted torque ``tau``::
 
@@ -26,7 +26,7 @@ _ATAN3 = math.atan(3.0)
 
 @nb.njit(**HOT)
 def phi_f(tau: float, k_f0: float, c_f: float) -> float:
-    """Flexspline torsion (link side) for a flexspline torque, MODEL.md section 2."""
+    """Flexspline torsion (link side) for a flexspline torque, docs/model.md section 2."""
     a = abs(tau)
     tau_l = 3.0 / c_f
     if a <= tau_l:
@@ -45,7 +45,7 @@ def dphi_f(tau: float, k_f0: float, c_f: float) -> float:
 
 @nb.njit(**HOT)
 def phi_w(tw: float, k_w0: float, c_w: float) -> float:
-    """Wave-generator torsion (motor side) for a wave-generator torque, MODEL.md section 2."""
+    """Wave-generator torsion (motor side) for a wave-generator torque, docs/model.md section 2."""
     v = -math.expm1(-c_w * abs(tw)) / (c_w * k_w0)
     return v if tw >= 0 else -v
 
@@ -139,7 +139,7 @@ def phi_inv_d(dtheta: float, gamma: float, k_f0: float, c_f: float, k_w0: float,
     solution, same sign as ``dtheta``; 0 for none) is given: the plant passes a second-order
     extrapolation from its previous evaluation, which mostly leaves one step. Newton converges
     quadratically: after a step ``s`` the error is about ``phi'' s^2 / (2 phi')``, and the step
-    whose predicted error is below 1e-13 relative is the last one (MODEL.md asks 1e-12;
+    whose predicted error is below 1e-13 relative is the last one (docs/model.md asks 1e-12;
     ``tests/test_compliance.py`` checks the round trip).
     """
     y = abs(dtheta)
@@ -195,7 +195,7 @@ def spring_energy(tau: float, gamma: float, k_f0: float, c_f: float, k_w0: float
                   c_w: float) -> float:
     """Elastic energy ``U = int_0^dtheta phi^-1 = tau phi(tau) - int_0^tau phi`` (closed form).
 
-    Used to check energy conservation (MODEL.md section 4); reference compliance only.
+    Used to check energy conservation (docs/model.md section 4); reference compliance only.
     """
     a = abs(tau)
     tau_l = 3.0 / c_f

@@ -1,10 +1,10 @@
-"""Equations of motion of the 2-DOF arm (MODEL.md section 4) and their integration.
+"""Equations of motion of the 2-DOF arm (docs/model.md section 4) and their integration.
 
 State ``x`` (10 floats): ``q1, q2, theta1, theta2, q1_dot, q2_dot, theta1_dot, theta2_dot,
 z1, z2`` (``z_i``: the Dahl state of the ``hysteresis`` effect, 0 when it is off).
 ``p`` is the packed parameter vector of :func:`mrm_cosim.params.pack`.
 
-The system ``A(q) x_ddot = F`` of MODEL.md is solved in closed form: the motor-1 row gives
+The system ``A(q) x_ddot = F`` of docs/model.md is solved in closed form: the motor-1 row gives
 ``theta1_ddot = F3 / I_m1``; subtracting the rotor-2 row from the first link row leaves the link
 block ``M(q) q_ddot = (F1 - F4, F2)``; then ``theta2_ddot = F4 / I_m2 - q1_ddot``.
 
@@ -46,7 +46,7 @@ LAMBDA_DT_STICK = 1.5
 def kinematic_error(theta: float, p: np.ndarray, j: int) -> tuple[float, float]:
     """Transmission error ``e_ke(theta)`` (rad, link side) and ``d e_ke / d theta``.
 
-    MODEL.md section 2: ``A_ke sin(2 theta + phi_ke)``, plus the ``kinematic_error`` effect.
+    docs/model.md section 2: ``A_ke sin(2 theta + phi_ke)``, plus the ``kinematic_error`` effect.
     """
     a = p[K.P_A_ke]
     arg = 2.0 * theta + p[K.P_phi_ke]
@@ -67,7 +67,7 @@ def transmission(x: np.ndarray, p: np.ndarray, j: int, guess: float = 0.0
     """Flexspline torque ``tau_f,j`` (Nm), torsion ``dtheta_j``, ``e_ke'(theta_j)`` and the
     elastic torque (the warm start for the next call, see :func:`phi_inv_d`).
 
-    ``dtheta = theta / gamma + e_ke(theta) - q`` (MODEL.md section 2) and
+    ``dtheta = theta / gamma + e_ke(theta) - q`` (docs/model.md section 2) and
     ``tau_f = phi^-1(dtheta)`` with the backlash, stiffness and hysteresis effects.
     """
     gamma = p[K.P_gamma]
@@ -109,7 +109,7 @@ def transmission_warm(x: np.ndarray, p: np.ndarray, j: int, hint: np.ndarray
 
 @nb.njit(**HOT)
 def link_terms(q2: float, qd1: float, qd2: float, q1: float, p: np.ndarray):
-    """``M11, M12, M22, c1, c2, g1, g2`` of MODEL.md section 4."""
+    """``M11, M12, M22, c1, c2, g1, g2`` of docs/model.md section 4."""
     m1, l1, lc1 = p[K.P_m1], p[K.P_l1], p[K.P_lc1]
     m2, l2, lc2 = p[K.P_m2], p[K.P_l2], p[K.P_lc2]
     i1 = p[K.P_I1] * p[K.P_link_inertia_scale_1]
@@ -139,7 +139,7 @@ def link_terms(q2: float, qd1: float, qd2: float, q1: float, p: np.ndarray):
 def rhs(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, dx: np.ndarray,
         hint: np.ndarray) -> None:
     """Write ``dx/dt`` into ``dx`` for the motor torques ``tau_m`` (Nm, motor shaft, after
-    saturation and torque-constant scaling). MODEL.md section 4.
+    saturation and torque-constant scaling). docs/model.md section 4.
 
     ``hint`` carries the compliance inversion's warm start between calls and is updated in
     place: the elastic torques of the previous call (2 floats) or, with :data:`N_HINT` floats,
@@ -314,7 +314,7 @@ def stiff_substeps(p: np.ndarray, hint: np.ndarray, h: float) -> int:
 
     Each joint is a two-mass spring: ``omega^2 = k (1 / (I_m gamma^2) + 1 / M_jj)`` with the
     link-side stiffness ``k = 1 / phi_eff'`` at the present torque (``hint``), which hardens
-    10x beyond ``tau_L`` (MODEL.md section 2), plus ``hyst_k`` when the ``hysteresis`` effect
+    10x beyond ``tau_L`` (docs/model.md section 2), plus ``hyst_k`` when the ``hysteresis`` effect
     is on, and ``M_jj`` the smallest diagonal link inertia.
     """
     gamma = p[K.P_gamma]
@@ -352,7 +352,7 @@ def sample_step(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: fl
 
 @nb.njit(cache=True, fastmath=FAST)
 def motor_torque(tau_cmd: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """``tau_m = kt_scale * clip(tau_cmd, -tau_max, tau_max)`` (MODEL.md section 5)."""
+    """``tau_m = kt_scale * clip(tau_cmd, -tau_max, tau_max)`` (docs/model.md section 5)."""
     tmax = p[K.P_tau_max]
     out = np.empty(2)
     for j in range(2):

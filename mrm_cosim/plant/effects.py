@@ -1,10 +1,10 @@
 """The effects library: optional physical effects beyond the reference model, off by default.
 
-Each effect is one word of the vocabulary of ``MEASUREMENTS.md``; its parameters are fields of
+Each effect is one word of the vocabulary of docs/measurements.md; its parameters are fields of
 :class:`mrm_cosim.params.Effects` (per joint, suffix ``_1``/``_2``) and FMU parameters of
 ``MRMPlant`` with the same names. Every default is the effect's off state, where the plant is
-exactly MODEL.md. Notation: ``theta`` motor angle (rad, motor shaft), ``q`` joint angle,
-``w = theta_dot / gamma``, ``dtheta`` the link-side torsion of MODEL.md section 2.
+exactly docs/model.md. Notation: ``theta`` motor angle (rad, motor shaft), ``q`` joint angle,
+``w = theta_dot / gamma``, ``dtheta`` the link-side torsion of docs/model.md section 2.
 
 hysteresis -- torque-torsion hysteresis of the flexspline (Dahl model)
     A state ``z`` (Nm) adds to the transmitted torque, ``tau_f = phi^-1(dtheta) + z``, with
@@ -19,7 +19,7 @@ backlash -- lost motion around zero torsion (smooth dead zone)
     Parameters: ``backlash`` = B (rad, link side, half-width; 0 = off), ``backlash_eps`` = e (rad).
 kinematic_error -- transmission error beyond the modelled two-per-revolution harmonic
     ``e_ke(theta) = A_ke sin(2 theta + phi_ke) + ke_A sin(ke_n theta + ke_phi)`` (rad, link side);
-    it enters the torsion and, through ``e_ke'``, the motor's reaction, as in MODEL.md section 4.
+    it enters the torsion and, through ``e_ke'``, the motor's reaction (docs/model.md section 4).
     Parameters: ``ke_A`` (rad, 0 = off), ``ke_n`` (cycles per motor revolution), ``ke_phi`` (rad).
 stiffness -- torque-torsion curve of another level or shape
     ``phi_eff(tau) = phi(tau) / stiff_scale + stiff_c3 tau^3``: ``stiff_scale`` multiplies the
@@ -43,7 +43,7 @@ friction_drift -- friction changing over the run (warm-up, temperature)
     Parameters: ``drift_a`` (1, > -1, 0 = off; negative for warm-up), ``drift_tau`` (s).
 payload -- an unmodelled mass at the tool point
     The reference field ``m_p`` (kg) of :class:`~mrm_cosim.params.ArmParams`; enters ``M(q)``
-    and gravity as MODEL.md section 4 writes.
+    and gravity as docs/model.md section 4 writes.
 inertia -- link or motor inertia unlike the model's
     ``I_i -> link_inertia_scale_i I_i`` (link i about its centre of mass) and
     ``I_m,i -> motor_inertia_scale_i I_m``. Parameters: both factors (1, 1 = off).
@@ -87,7 +87,7 @@ def friction_total(w: float, q: float, t: float, f_c: float, f_s: float, f_tau: 
                    eps_w: float, strib_f: float, strib_v: float, fc_delta: float, b_delta: float,
                    pf_a: float, pf_k: float, pf_phi: float, drift_a: float,
                    drift_tau: float) -> float:
-    """Friction of MODEL.md (35) with the four friction effects (Nm, motor shaft).
+    """Friction (35) of docs/model.md section 3 with the four friction effects (Nm, motor shaft).
 
     Away from zero speed two transcendental calls are skipped (they are a tenth of the plant's
     right-hand side): ``tanh(a)`` is exactly 1.0 in double precision for ``a >= 20``

@@ -1,4 +1,4 @@
-"""Joint friction on the motor shaft (MODEL.md section 3, paper eq. (35)).
+"""Joint friction on the motor shaft (docs/model.md section 3, paper eq. (35)).
 
 With ``w = theta_dot / gamma`` (motor speed in joint units)::
 

@@ -2,7 +2,7 @@
 
 :class:`Plant` steps the arm one sample at a time (as the FMU and the co-simulation need);
 :func:`simulate_open_loop` runs a whole torque record at compiled speed and returns the
-measurement-file columns (as ``MEASUREMENTS.md`` lays them out) plus the true signals.
+measurement-file columns (as docs/measurements.md lays them out) plus the true signals.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ class DivergenceError(RuntimeError):
 
 def initial_state(q0=(0.0, 0.0), q_dot0=(0.0, 0.0), theta0=None, theta_dot0=None,
                   gamma: float = 100.0) -> np.ndarray:
-    """State vector; by default the arm hangs at rest, unloaded (MODEL.md section 5)."""
+    """State vector; by default the arm hangs at rest, unloaded (docs/model.md section 5)."""
     q0 = np.asarray(q0, dtype=float)
     q_dot0 = np.asarray(q_dot0, dtype=float)
     theta0 = gamma * q0 if theta0 is None else np.asarray(theta0, dtype=float)
@@ -58,7 +58,7 @@ class PlantOutputs:
 
 
 class Plant:
-    """The 2-DOF harmonic-drive arm of MODEL.md, stepped one sample period at a time.
+    """The 2-DOF harmonic-drive arm of docs/model.md, stepped one sample period at a time.
 
     Parameters
     ----------
@@ -124,11 +124,11 @@ def simulate_open_loop(tau_cmd: np.ndarray, arm: ArmParams | None = None,
                        effects: Effects | None = None, x0: np.ndarray | None = None,
                        n_sub: int = N_SUB, t0: float = 0.0, seed: int | None = None,
                        n_coarse: int = N_COARSE) -> dict[str, np.ndarray]:
-    """Drive the plant with a torque record, row k held over sample k (MEASUREMENTS.md timing).
+    """Drive the plant with a torque record, row k held over sample k.
 
-    Returns the columns of a measurement file for the N rows (sensors of row k at ``t_k``, the
-    current of row k from ``tau_cmd[k]``) plus the true ``q_i``, ``q_dot_i``, ``theta_i``,
-    ``theta_dot_i``, ``tau_f_i`` and the full ``state`` (N x 10).
+    Timing as in docs/measurements.md section 2. Returns the columns of a measurement file for the N
+    rows (sensors of row k at ``t_k``, the current of row k from ``tau_cmd[k]``) plus the true
+    ``q_i``, ``q_dot_i``, ``theta_i``, ``theta_dot_i``, ``tau_f_i`` and the full ``state`` (N x 10).
     """
     arm = (arm or ArmParams()).validate()
     effects = (effects or Effects()).validate()

@@ -1,4 +1,4 @@
-"""Sensors of the arm (MODEL.md section 5), all sampled at ``h_s``.
+"""Sensors of the arm (docs/model.md section 5), all sampled at ``h_s``.
 
 * motor encoder ``theta_meas = d_m round(theta / d_m)``, ``d_m = 2 pi / N_m``;
 * link encoder ``q_meas = d_l round(q / d_l)``, ``d_l = 2 pi / N_l``;

@@ -45,7 +45,7 @@ _NOISE_BLOCK = 4096
 @nb.njit(cache=True)
 def _sensors_into(out: np.ndarray, x: np.ndarray, tau_f: np.ndarray, cur1: float, cur2: float,
                   dm: float, dl: float) -> None:
-    """Write the outputs in the order of :data:`OUTPUT_NAMES` (MODEL.md section 5 encoders).
+    """Write the outputs in the order of :data:`OUTPUT_NAMES` (docs/model.md section 5 encoders).
 
     Compiled without fastmath: the quantization must round exactly as the batch path
     (``Sensors``) does, so that the FMU and ``simulate_open_loop`` give identical data.
