@@ -1,4 +1,9 @@
-"""``mrm-cosim``: a thin command line over the library (fmpy's cli.py is the model).
+"""mrm-cosim: co-simulate a harmonic-drive robot arm, and compare the model with measurements.
+
+Commands: ``build`` the FMUs, ``run`` a scenario, ``export-ssp`` it for other FMI tools,
+``figures`` of the paper's experiment, ``synth`` a measurement file, ``replay`` one, and
+``compare``, ``diagnose``, ``improve`` the model against one. ``mrm-cosim COMMAND --help`` shows
+a command's options. The README is the guide; docs/measurements.md gives the file format.
 
 Every command refuses bad input with one line on stderr and exit status 2; nothing is written
 before the input has been checked.
@@ -295,12 +300,12 @@ def cmd_figures(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mrm-cosim", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
-    b = sub.add_parser("build", help="build every FMU of the project")
-    b.add_argument("--out", default="build/fmus", help="output folder (default build/fmus)")
+    b = sub.add_parser("build", help="build the project's four FMUs")
+    b.add_argument("--out", default="build/fmus", help="folder for the FMUs (default build/fmus)")
     b.set_defaults(func=cmd_build)
-    r = sub.add_parser("replay", help="drive the plant with a measurement file's tau_cmd")
+    r = sub.add_parser("replay", help="drive the model open loop with a file's tau_cmd")
     r.add_argument("data", help="measurement file (.csv or .csv.gz, docs/measurements.md)")
-    r.add_argument("--stop-time", type=float, default=None, help="seconds to replay (all)")
+    r.add_argument("--stop-time", type=float, default=None, help="seconds to replay (default: all)")
     r.add_argument("--out", default="out/replay", help="output folder (default out/replay)")
     r.set_defaults(func=cmd_replay)
     x = sub.add_parser("run", help="run a co-simulation scenario (.toml or .ssp)")
@@ -335,9 +340,10 @@ def build_parser() -> argparse.ArgumentParser:
     fg.add_argument("results", help="results.csv written by mrm-cosim run (paper scenario)")
     fg.add_argument("--out", default="out/figures", help="output folder (default out/figures)")
     fg.set_defaults(func=cmd_figures)
-    sy = sub.add_parser("synth", help="synthetic measurements with hidden effects")
+    sy = sub.add_parser("synth", help="write a synthetic measurement file")
     sy.add_argument("--effect", action="append", default=[],
-                    help="hidden effect (repeat for several; 'none' for none)")
+                    help="hidden effect, a name of docs/measurements.md section 4 (repeat for "
+                         "several; default none)")
     sy.add_argument("--amplitude", type=float, default=1.0,
                     help="relative level: 0.5 small, 1 medium (default), 2 large")
     sy.add_argument("--seed", type=int, default=0, help="noise and trajectory seed")
@@ -346,19 +352,22 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also write the true q_i, theta_i, tau_f_i columns")
     sy.add_argument("-o", "--output", required=True, help="file to write (.csv or .csv.gz)")
     sy.set_defaults(func=cmd_synth)
-    for name, func, hlp in (("compare", cmd_compare, "fit of the model to a file, and where it "
-                             "fails"),
-                            ("diagnose", cmd_diagnose, "rank the candidate missing effects"),
-                            ("improve", cmd_improve, "add effects, fit them, show the error fall")):
+    for name, func, hlp in (("compare", cmd_compare, "how well the model fits a measurement file, "
+                             "and where it fails"),
+                            ("diagnose", cmd_diagnose, "name the missing effects, or none"),
+                            ("improve", cmd_improve, "add effects, fit them, show the held-out "
+                             "error")):
         d = sub.add_parser(name, help=hlp)
         d.add_argument("data", help="measurement file (.csv or .csv.gz, docs/measurements.md)")
-        d.add_argument("--model", default=None, help="model file from improve --save-model")
+        d.add_argument("--model", default=None, help="model file of your arm (TOML; default: "
+                       "the reference arm)")
         d.add_argument("--json", default=None, help="write the result as JSON to this file")
-        d.add_argument("--report", default=None, help="write pictures to this folder")
+        d.add_argument("--report", default=None, help="write an HTML report to this folder")
         if name == "improve":
             d.add_argument("--add", action="append", required=True, metavar="EFFECT",
                            help="effect to add (repeat for several)")
-            d.add_argument("--save-model", default=None, help="write the improved model here")
+            d.add_argument("--save-model", default=None, help="write the improved model "
+                           "file (TOML) here")
         d.set_defaults(func=func)
     return ap
 
