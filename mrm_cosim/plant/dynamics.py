@@ -11,7 +11,7 @@ block ``M(q) q_ddot = (F1 - F4, F2)``; then ``theta2_ddot = F4 / I_m2 - q1_ddot`
 Integration: classical RK4 with the motor torque held over the sample period ``h_s``, with a
 number of equal sub-steps per sample chosen at its start from the motor speeds and the joints'
 stiffness (:func:`step_ws`; defaults :data:`N_SUB`, :data:`N_COARSE`, :data:`OMEGA_DT`, from the
-convergence study in ``benchmarks/convergence.py``, README "Integrator").
+convergence study in ``benchmarks/convergence.py``, docs/integrator.md).
 """
 
 from __future__ import annotations
@@ -238,7 +238,7 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
     """Advance one sample period; returns the number of RK4 sub-steps taken. ``ws`` is the
     work space of :func:`work_space` (:func:`sample_step` allocates one).
 
-    The sub-step count follows the two things that limit RK4 here (README "Integrator",
+    The sub-step count follows the two things that limit RK4 here (docs/integrator.md,
     ``benchmarks/convergence.py``):
 
     * friction near zero motor speed: ``tanh(w / eps_w)`` gives the motor a pole of
