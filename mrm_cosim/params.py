@@ -136,6 +136,24 @@ def _e(default: float, unit: str, desc: str, **rng: Any) -> Any:
     return param(default, unit, desc, **rng)
 
 
+# Upper bounds of the effects, generous (10 to 100 times what ``improve`` fits) but finite: a
+# friction excess of 1e300 N.m is no arm's, and it would turn every result into NaN.
+_TORQUE_M = dict(lo=0.0, lo_open=False, hi=10.0, hi_open=False)  # N.m at the motor shaft
+_DELTA_M = dict(lo=-10.0, lo_open=False, hi=10.0, hi_open=False)
+_PHASE = dict(lo=-1e3, lo_open=False, hi=1e3, hi_open=False)  # rad
+_ANGLE = dict(lo=0.0, lo_open=False, hi=1.0, hi_open=False)  # rad, link side
+_ANGLE_POS = dict(lo=0.0, hi=1.0, hi_open=False)
+_CYCLES = dict(lo=0.0, hi=1e3, hi_open=False)  # cycles per revolution or per rad
+_CYCLES0 = dict(lo=0.0, lo_open=False, hi=1e3, hi_open=False)
+_SCALE = dict(lo=0.0, hi=1e3, hi_open=False)  # factors on a reference value
+_TORQUE_L = dict(lo=0.0, lo_open=False, hi=1e3, hi_open=False)  # N.m, link side
+_SLOPE = dict(lo=0.0, hi=1e12, hi_open=False)  # N.m/rad
+_SPEED = dict(lo=0.0, hi=1e4, hi_open=False)  # rad/s
+_DRIFT = dict(lo=-1.0, hi=100.0, hi_open=False)
+_TIME = dict(lo=0.0, hi=1e9, hi_open=False)  # s
+_KT = dict(lo=0.0, hi=100.0, hi_open=False)
+
+
 # The effects library: effect name -> its parameter stems. The physics and equations live in
 # mrm_cosim/plant/effects.py (one docstring per effect); the FMU exposes every field.
 EFFECT_PARAMS: dict[str, tuple[str, ...]] = {
@@ -163,64 +181,70 @@ class Effects:
     """
 
     # hysteresis: Dahl-type state in the transmitted torque
-    hyst_tau_1: float = _e(0.0, "N.m", "hysteresis: half-height of the torque loop", **NONNEG)
-    hyst_tau_2: float = _e(0.0, "N.m", "hysteresis: half-height of the torque loop", **NONNEG)
-    hyst_k_1: float = _e(2000.0, "N.m/rad", "hysteresis: initial slope of a Dahl branch", **POS)
-    hyst_k_2: float = _e(2000.0, "N.m/rad", "hysteresis: initial slope of a Dahl branch", **POS)
+    hyst_tau_1: float = _e(0.0, "N.m", "hysteresis: half-height of the torque loop", **_TORQUE_L)
+    hyst_tau_2: float = _e(0.0, "N.m", "hysteresis: half-height of the torque loop", **_TORQUE_L)
+    hyst_k_1: float = _e(2000.0, "N.m/rad", "hysteresis: initial slope of a Dahl branch", **_SLOPE)
+    hyst_k_2: float = _e(2000.0, "N.m/rad", "hysteresis: initial slope of a Dahl branch", **_SLOPE)
     # backlash: smooth dead zone of the torsion
-    backlash_1: float = _e(0.0, "rad", "backlash: half-width of the dead zone, link side", **NONNEG)
-    backlash_2: float = _e(0.0, "rad", "backlash: half-width of the dead zone, link side", **NONNEG)
-    backlash_eps_1: float = _e(2e-5, "rad", "backlash: smoothing of the dead-zone corners", **POS)
-    backlash_eps_2: float = _e(2e-5, "rad", "backlash: smoothing of the dead-zone corners", **POS)
+    backlash_1: float = _e(0.0, "rad", "backlash: half-width of the dead zone, link side", **_ANGLE)
+    backlash_2: float = _e(0.0, "rad", "backlash: half-width of the dead zone, link side", **_ANGLE)
+    backlash_eps_1: float = _e(2e-5, "rad", "backlash: smoothing of the dead-zone corners",
+                               **_ANGLE_POS)
+    backlash_eps_2: float = _e(2e-5, "rad", "backlash: smoothing of the dead-zone corners",
+                               **_ANGLE_POS)
     # kinematic_error: one extra harmonic of the transmission error in the motor angle
-    ke_A_1: float = _e(0.0, "rad", "kinematic error: extra harmonic amplitude, link side", **NONNEG)
-    ke_A_2: float = _e(0.0, "rad", "kinematic error: extra harmonic amplitude, link side", **NONNEG)
-    ke_n_1: float = _e(1.0, "1", "kinematic error: cycles per motor revolution", **POS)
-    ke_n_2: float = _e(1.0, "1", "kinematic error: cycles per motor revolution", **POS)
-    ke_phi_1: float = _e(0.0, "rad", "kinematic error: phase of the extra harmonic")
-    ke_phi_2: float = _e(0.0, "rad", "kinematic error: phase of the extra harmonic")
+    ke_A_1: float = _e(0.0, "rad", "kinematic error: extra harmonic amplitude, link side", **_ANGLE)
+    ke_A_2: float = _e(0.0, "rad", "kinematic error: extra harmonic amplitude, link side", **_ANGLE)
+    ke_n_1: float = _e(1.0, "1", "kinematic error: cycles per motor revolution", **_CYCLES)
+    ke_n_2: float = _e(1.0, "1", "kinematic error: cycles per motor revolution", **_CYCLES)
+    ke_phi_1: float = _e(0.0, "rad", "kinematic error: phase of the extra harmonic", **_PHASE)
+    ke_phi_2: float = _e(0.0, "rad", "kinematic error: phase of the extra harmonic", **_PHASE)
     # stiffness: level and shape of the compliance
-    stiff_scale_1: float = _e(1.0, "1", "stiffness: factor on the whole stiffness curve", **POS)
-    stiff_scale_2: float = _e(1.0, "1", "stiffness: factor on the whole stiffness curve", **POS)
-    stiff_c3_1: float = _e(0.0, "rad/(N.m)3", "stiffness: extra cubic compliance", **NONNEG)
-    stiff_c3_2: float = _e(0.0, "rad/(N.m)3", "stiffness: extra cubic compliance", **NONNEG)
+    stiff_scale_1: float = _e(1.0, "1", "stiffness: factor on the whole stiffness curve", **_SCALE)
+    stiff_scale_2: float = _e(1.0, "1", "stiffness: factor on the whole stiffness curve", **_SCALE)
+    stiff_c3_1: float = _e(0.0, "rad/(N.m)3", "stiffness: extra cubic compliance", **_ANGLE)
+    stiff_c3_2: float = _e(0.0, "rad/(N.m)3", "stiffness: extra cubic compliance", **_ANGLE)
     # cogging: motor torque ripple
-    cog_A_1: float = _e(0.0, "N.m", "cogging: ripple amplitude, motor shaft", **NONNEG)
-    cog_A_2: float = _e(0.0, "N.m", "cogging: ripple amplitude, motor shaft", **NONNEG)
-    cog_n_1: float = _e(6.0, "1", "cogging: cycles per motor revolution", **POS)
-    cog_n_2: float = _e(6.0, "1", "cogging: cycles per motor revolution", **POS)
-    cog_phi_1: float = _e(0.0, "rad", "cogging: phase")
-    cog_phi_2: float = _e(0.0, "rad", "cogging: phase")
+    cog_A_1: float = _e(0.0, "N.m", "cogging: ripple amplitude, motor shaft", **_TORQUE_M)
+    cog_A_2: float = _e(0.0, "N.m", "cogging: ripple amplitude, motor shaft", **_TORQUE_M)
+    cog_n_1: float = _e(6.0, "1", "cogging: cycles per motor revolution", **_CYCLES)
+    cog_n_2: float = _e(6.0, "1", "cogging: cycles per motor revolution", **_CYCLES)
+    cog_phi_1: float = _e(0.0, "rad", "cogging: phase", **_PHASE)
+    cog_phi_2: float = _e(0.0, "rad", "cogging: phase", **_PHASE)
     # stribeck: extra low-speed friction excess (Gaussian shape of its own)
-    strib_f_1: float = _e(0.0, "N.m", "stribeck: extra static excess, motor shaft", **NONNEG)
-    strib_f_2: float = _e(0.0, "N.m", "stribeck: extra static excess, motor shaft", **NONNEG)
-    strib_v_1: float = _e(0.05, "rad/s", "stribeck: Stribeck speed of the extra term, on w", **POS)
-    strib_v_2: float = _e(0.05, "rad/s", "stribeck: Stribeck speed of the extra term, on w", **POS)
+    strib_f_1: float = _e(0.0, "N.m", "stribeck: extra static excess, motor shaft", **_TORQUE_M)
+    strib_f_2: float = _e(0.0, "N.m", "stribeck: extra static excess, motor shaft", **_TORQUE_M)
+    strib_v_1: float = _e(0.05, "rad/s", "stribeck: Stribeck speed of the extra term, on w",
+                          **_SPEED)
+    strib_v_2: float = _e(0.05, "rad/s", "stribeck: Stribeck speed of the extra term, on w",
+                          **_SPEED)
     # coulomb_viscous: changed friction levels (added to f_c and b)
-    fc_delta_1: float = _e(0.0, "N.m", "coulomb_viscous: change of Coulomb friction")
-    fc_delta_2: float = _e(0.0, "N.m", "coulomb_viscous: change of Coulomb friction")
-    b_delta_1: float = _e(0.0, "N.m.s/rad", "coulomb_viscous: change of viscous friction")
-    b_delta_2: float = _e(0.0, "N.m.s/rad", "coulomb_viscous: change of viscous friction")
+    fc_delta_1: float = _e(0.0, "N.m", "coulomb_viscous: change of Coulomb friction", **_DELTA_M)
+    fc_delta_2: float = _e(0.0, "N.m", "coulomb_viscous: change of Coulomb friction", **_DELTA_M)
+    b_delta_1: float = _e(0.0, "N.m.s/rad", "coulomb_viscous: change of viscous friction",
+                          **_DELTA_M)
+    b_delta_2: float = _e(0.0, "N.m.s/rad", "coulomb_viscous: change of viscous friction",
+                          **_DELTA_M)
     # position_friction: friction varying with the joint position (the paper's f_q)
-    pf_A_1: float = _e(0.0, "N.m", "position_friction: amplitude, motor shaft", **NONNEG)
-    pf_A_2: float = _e(0.0, "N.m", "position_friction: amplitude, motor shaft", **NONNEG)
-    pf_k_1: float = _e(2.0, "1/rad", "position_friction: cycles per rad of joint angle", **NONNEG)
-    pf_k_2: float = _e(2.0, "1/rad", "position_friction: cycles per rad of joint angle", **NONNEG)
-    pf_phi_1: float = _e(0.0, "rad", "position_friction: phase")
-    pf_phi_2: float = _e(0.0, "rad", "position_friction: phase")
+    pf_A_1: float = _e(0.0, "N.m", "position_friction: amplitude, motor shaft", **_TORQUE_M)
+    pf_A_2: float = _e(0.0, "N.m", "position_friction: amplitude, motor shaft", **_TORQUE_M)
+    pf_k_1: float = _e(2.0, "1/rad", "position_friction: cycles per rad of joint angle", **_CYCLES0)
+    pf_k_2: float = _e(2.0, "1/rad", "position_friction: cycles per rad of joint angle", **_CYCLES0)
+    pf_phi_1: float = _e(0.0, "rad", "position_friction: phase", **_PHASE)
+    pf_phi_2: float = _e(0.0, "rad", "position_friction: phase", **_PHASE)
     # friction_drift: friction level changing during the run
-    drift_a_1: float = _e(0.0, "1", "friction_drift: final relative change of friction", lo=-1.0)
-    drift_a_2: float = _e(0.0, "1", "friction_drift: final relative change of friction", lo=-1.0)
-    drift_tau_1: float = _e(20.0, "s", "friction_drift: time constant", **POS)
-    drift_tau_2: float = _e(20.0, "s", "friction_drift: time constant", **POS)
+    drift_a_1: float = _e(0.0, "1", "friction_drift: final relative change of friction", **_DRIFT)
+    drift_a_2: float = _e(0.0, "1", "friction_drift: final relative change of friction", **_DRIFT)
+    drift_tau_1: float = _e(20.0, "s", "friction_drift: time constant", **_TIME)
+    drift_tau_2: float = _e(20.0, "s", "friction_drift: time constant", **_TIME)
     # inertia: scale factors (link i's own inertia I_i; motor i's rotor I_m)
-    link_inertia_scale_1: float = _e(1.0, "1", "inertia: factor on I1", **POS)
-    link_inertia_scale_2: float = _e(1.0, "1", "inertia: factor on I2", **POS)
-    motor_inertia_scale_1: float = _e(1.0, "1", "inertia: factor on motor 1's I_m", **POS)
-    motor_inertia_scale_2: float = _e(1.0, "1", "inertia: factor on motor 2's I_m", **POS)
+    link_inertia_scale_1: float = _e(1.0, "1", "inertia: factor on I1", **_SCALE)
+    link_inertia_scale_2: float = _e(1.0, "1", "inertia: factor on I2", **_SCALE)
+    motor_inertia_scale_1: float = _e(1.0, "1", "inertia: factor on motor 1's I_m", **_SCALE)
+    motor_inertia_scale_2: float = _e(1.0, "1", "inertia: factor on motor 2's I_m", **_SCALE)
     # torque_constant: true torque per commanded torque (the drive converts with the nominal K_t)
-    kt_scale_1: float = _e(1.0, "1", "torque_constant: true K_t / nominal K_t, joint 1", **POS)
-    kt_scale_2: float = _e(1.0, "1", "torque_constant: true K_t / nominal K_t, joint 2", **POS)
+    kt_scale_1: float = _e(1.0, "1", "torque_constant: true K_t / nominal K_t, joint 1", **_KT)
+    kt_scale_2: float = _e(1.0, "1", "torque_constant: true K_t / nominal K_t, joint 2", **_KT)
 
     def validate(self) -> Effects:
         """Raise :class:`ParameterError` naming the first field outside its range."""

@@ -16,6 +16,13 @@ the header is line 1, so the first sample is line 2 (a record whose quoted field
 lines is named by the line it starts on). Offending values are quoted with ``repr`` and cut to
 a few dozen characters, so no byte of the file can break a message over lines.
 
+Values no sensor of the arm can produce are refused too, naming the line and column
+(:func:`physical_limits`): a link angle (``q_ref_i``, ``q_meas_i``) beyond +-100 rad, a motor
+angle beyond ``gamma`` times that, a current beyond 100 x ``tau_max / K_t``, a torque command
+beyond 100 x ``tau_max``, a joint torque beyond 100 x ``gamma tau_max``, and a sample period
+under 1 us. The factor 100 leaves room for any real arm of the model's family while keeping
+out values (``1e300``) that would turn every later result into NaN.
+
 Values of columns the tools do not use are not checked (only the field count of their rows is);
 :func:`extra_columns` lists them so a tool can say it ignores them.
 """
@@ -46,6 +53,12 @@ _NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
 #: characters outside a number's alphabet (plus the blanks ``float`` strips), for the fast path
 _NOT_NUMBER_CHARS = re.compile(r"[^0-9eE+\-. \t]")
 _SHOW_MAX = 40
+#: largest link angle a file may hold (rad): about 16 turns, far beyond any joint's travel
+LINK_ANGLE_MAX = 100.0
+#: factor between the motor's range (current, torque) and the largest value a file may hold
+RANGE_FACTOR = 100.0
+#: shortest sample period (s) a file may have; the arm's sensors sample at about 1 kHz
+MIN_PERIOD = 1e-6
 
 
 class MeasurementError(ValueError):
@@ -221,7 +234,13 @@ def _scan(text: str, header: list[str], keep: list[int], p: str) -> tuple[list[n
                 cols[j].append(_number(rec[i], header[i], start, p))
             lines.append(start)
     except csv.Error as exc:
-        line = max(prev + 1, reader.line_num)
+        # the record that broke starts on line prev + 1; the reader may have run far past it
+        # (a quote that is never closed swallows the lines after it)
+        line = prev + 1
+        if reader.line_num > line or "field limit" in str(exc):
+            raise MeasurementError(f"{p}: line {line}: a quoted field starts here and does not "
+                                   f"end (unbalanced quote?); the reader gave up at line "
+                                   f"{max(reader.line_num, line)} ({exc})") from None
         raise MeasurementError(f"{p}: line {line}: not valid CSV ({exc})") from None
     if len(lines) < 2:
         where = "nothing follows the header (line 1)" if not lines else \
@@ -240,6 +259,9 @@ def _time_problem(t: np.ndarray) -> tuple[int, str] | None:
         return k, (f"{float(t[k])!r} is not after the previous sample's {float(t[k - 1])!r}: "
                    "time must be strictly increasing")
     h = (t[-1] - t[0]) / (len(t) - 1)
+    if h < MIN_PERIOD:
+        return 1, (f"sample period {h:.6g} s is under {MIN_PERIOD:g} s: no sensor of the arm "
+                   "samples that fast (is time in seconds?)")
     if abs(t[0]) > PERIOD_RTOL * h:
         return 0, f"time must start at 0, starts at {float(t[0])!r}"
     tol = PERIOD_RTOL * h + 16 * np.finfo(float).eps * max(abs(t[0]), abs(t[-1]))
@@ -251,26 +273,76 @@ def _time_problem(t: np.ndarray) -> tuple[int, str] | None:
     return None
 
 
-def load_measurements(path: str | Path) -> dict[str, np.ndarray]:
+def physical_limits(arm=None) -> dict[str, tuple[float, str, str]]:
+    """Column stem -> (largest magnitude a file may hold, unit, where the bound comes from).
+
+    Parameters
+    ----------
+    arm : mrm_cosim.params.ArmParams, optional
+        The arm the file is compared with (default: the reference arm); the current and
+        torque bounds scale with its ``tau_max``, ``K_t`` and ``gamma``.
+    """
+    from mrm_cosim.params import ArmParams
+
+    a = ArmParams() if arm is None else arm
+    f = RANGE_FACTOR
+    return {
+        "q_ref": (LINK_ANGLE_MAX, "rad", "a link angle"),
+        "q_meas": (LINK_ANGLE_MAX, "rad", "a link angle"),
+        "theta_meas": (LINK_ANGLE_MAX * a.gamma, "rad",
+                       f"a motor angle: gamma x {LINK_ANGLE_MAX:g} rad"),
+        "current": (f * a.tau_max / a.K_t, "A", f"{f:g} x tau_max / K_t"),
+        "tau_cmd": (f * a.tau_max, "N.m", f"{f:g} x tau_max"),
+        "tau_sensor": (f * a.tau_max * a.gamma, "N.m", f"{f:g} x gamma x tau_max"),
+    }
+
+
+def _absurd(cols: dict[str, np.ndarray], limits: dict) -> tuple[int, str, str] | None:
+    """(sample index, column, message) of the first value in file order beyond its physical
+    bound, or None."""
+    first = None
+    for name, arr in cols.items():
+        stem = name.rsplit("_", 1)[0]
+        if stem not in limits:
+            continue
+        bound, unit, why = limits[stem]
+        bad = np.flatnonzero(~(np.abs(arr) <= bound))
+        if bad.size and (first is None or bad[0] < first[0]):
+            k = int(bad[0])
+            first = (k, name, f"{float(arr[k])!r} {unit} is beyond what the arm can produce "
+                              f"(|{stem}| <= {bound:g} {unit}, {why})")
+    return first
+
+
+def load_measurements(path: str | Path, *, arm=None) -> dict[str, np.ndarray]:
     """Read and validate a measurement file; returns column name -> float array.
 
     The dict holds the required columns and those optional ones the file has, in file order;
     other columns are not returned (see :func:`extra_columns`). Raises
     :class:`MeasurementError` (one line naming the line, header = line 1, and the column) when
-    the file breaks a rule of MEASUREMENTS.md; never any other exception for what the file holds.
+    the file breaks a rule of MEASUREMENTS.md or holds a value no sensor of ``arm`` (default:
+    the reference arm) can produce (:func:`physical_limits`); never any other exception for
+    what the file holds.
     """
     path = Path(path)
     p = _name(path)
+    limits = physical_limits(arm)
     text = _read_text(path)
     header = _header(text, path)
     keep = [i for i, h in enumerate(header) if h in REQUIRED or h in OPTIONAL]
     cols = _fast(text, len(header), keep)
-    if cols is None or _time_problem(cols[0]) is not None:
+    if (cols is None or _time_problem(cols[0]) is not None
+            or _absurd({header[i]: c for i, c in zip(keep, cols, strict=True)}, limits)):
+        # the slow scan knows the line of every sample (a quoted field may span lines)
         cols, lines = _scan(text, header, keep, p)
         problem = _time_problem(cols[0])
         if problem is not None:
             k, msg = problem
             raise MeasurementError(f"{p}: line {lines[k]}, column time: {msg}")
+        absurd = _absurd({header[i]: c for i, c in zip(keep, cols, strict=True)}, limits)
+        if absurd is not None:
+            k, name, msg = absurd
+            raise MeasurementError(f"{p}: line {lines[k]}, column {name}: {msg}")
     return {header[i]: c for i, c in zip(keep, cols, strict=True)}
 
 
