@@ -13,25 +13,54 @@ from pathlib import Path
 
 import numpy as np
 
+#: the diagnosis (compare, diagnose, improve) needs this much data, in seconds, whatever the
+#: sample period: its windows and noise estimates are set in seconds
+MIN_DURATION = 2.0
+#: and samples at least this often (s): its smoothing windows (21 and 41 samples) are tuned at
+#: 1 kHz; at 2 ms they span 0.08 s, beyond that they blur the joints' 50-100 Hz vibration
+MAX_PERIOD = 0.002
+#: largest --seed (the plant's noise seed is a float parameter, exact up to 2**53)
+SEED_MAX = 2**53
+
 
 class UserError(Exception):
     """A problem with the user's input: printed as one line, exit status 2."""
 
 
+def _out(path: str | Path, kind: str, what: str, *inputs: str | Path | None) -> Path:
+    """Check an output path before the work starts (:func:`mrm_cosim.paths.check_output`);
+    it must not name one of the ``inputs`` (writing there would destroy the input)."""
+    from mrm_cosim.paths import OutputPathError, check_output, same_file
+
+    try:
+        p = check_output(path, kind=kind, what=what)
+    except OutputPathError as exc:
+        raise UserError(str(exc)) from None
+    for i in inputs:
+        if i and same_file(p, i):
+            raise UserError(f"{what} {p}: is the input file {i}; refusing to overwrite it")
+    return p
+
+
 def _write_csv(path: Path, cols: dict[str, np.ndarray]) -> None:
     tmp = path.with_suffix(path.suffix + ".part")
     names = list(cols)
-    with tmp.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(names)
-        for row in zip(*(cols[n] for n in names), strict=True):
-            w.writerow([repr(float(v)) for v in row])
-    tmp.replace(path)
+    try:
+        with tmp.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(names)
+            for row in zip(*(cols[n] for n in names), strict=True):
+                w.writerow([repr(float(v)) for v in row])
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def cmd_build(args: argparse.Namespace) -> int:
     from mrm_cosim.fmi.build import build_all
 
+    _out(args.out, "folder", "--out")
     for p in build_all(args.out):
         print(p)
     return 0
@@ -39,9 +68,16 @@ def cmd_build(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """Drive the plant from rest with a file's tau_cmd columns and compare with its encoders."""
+    import math
+
     from mrm_cosim.plant import simulate_open_loop
 
+    if args.stop_time is not None and not (math.isfinite(args.stop_time)
+                                           and args.stop_time > 0):
+        raise UserError(f"--stop-time {args.stop_time}: must be a finite number of seconds > 0")
     data = _load_file(args.data)
+    _out(args.out, "folder", "--out", args.data)
+    _out(Path(args.out) / "results.csv", "file", "--out", args.data)
     h = float(data["time"][1] - data["time"][0])
     n = len(data["time"]) if args.stop_time is None else int(round(args.stop_time / h)) + 1
     if n < 2:
@@ -93,7 +129,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                         engine=args.engine)
     except ScenarioError as exc:
         raise UserError(str(exc)) from None
-    out = Path(args.out or Path("out") / sc.name)
+    out = _out(args.out or Path("out") / sc.name, "folder", "--out")
+    _out(out / "results.csv", "file", "--out")
     show = args.progress if args.progress is not None else (
         sys.stderr.isatty() and master.n_steps >= 5000)
     print(f"{sc.name}: {len(sc.components)} instances, {len(sc.connections)} connections, "
@@ -115,7 +152,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         sys.stderr.flush()
         code = 130 if res.interrupted else 1
         if not res.interrupted:
-            # a pythonfmu FMU that failed can crash its host later, while Python cleans up
+            # a pythonfmu FMU that failed can crash its host later, while Python cleans up;
+            # os._exit skips atexit, so the SSP's temporary folder goes first
+            from mrm_cosim.cosim.ssp import cleanup_extracted
+
+            cleanup_extracted()
             os._exit(code)
         return code
     return 0
@@ -126,6 +167,7 @@ def cmd_export_ssp(args: argparse.Namespace) -> int:
     from mrm_cosim.cosim import ScenarioError
     from mrm_cosim.cosim.ssp import export_ssp
 
+    _out(args.output, "file", "-o", args.scenario)
     sc = _load(args)
     try:
         path = export_ssp(sc, args.output, algorithm=args.algorithm, stop_time=args.stop_time)
@@ -135,13 +177,13 @@ def cmd_export_ssp(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_file(path: str) -> dict:
+def _load_file(path: str, arm=None) -> dict:
     """Strictly load a measurement file; say which of its columns the tools do not use."""
     from mrm_cosim.measurements import MeasurementError, load_measurements
     from mrm_cosim.measurements.io import extra_columns
 
     try:
-        data = load_measurements(path)
+        data = load_measurements(path, arm=arm)
         extra = extra_columns(path)
     except MeasurementError as exc:
         raise UserError(str(exc)) from None
@@ -154,7 +196,14 @@ def _load_file(path: str) -> dict:
 def _load_data_and_model(args: argparse.Namespace):
     from mrm_cosim.params import ArmParams, Effects, ParameterError
 
-    data = _load_file(args.data)
+    # every output is checked before the (long) work starts
+    inputs = (args.data, getattr(args, "model", None))
+    for opt, kind in (("json", "file"), ("save_model", "file"), ("report", "folder")):
+        if getattr(args, opt, None):
+            _out(getattr(args, opt), kind, f"--{opt.replace('_', '-')}", *inputs)
+    if getattr(args, "json", None) and getattr(args, "save_model", None) and \
+            Path(args.json).resolve() == Path(args.save_model).resolve():
+        raise UserError(f"--json and --save-model both name {args.json}")
     arm, eff = ArmParams(), Effects()
     if getattr(args, "model", None):
         from mrm_cosim.diagnosis.improve import load_model
@@ -163,26 +212,33 @@ def _load_data_and_model(args: argparse.Namespace):
             arm, eff = load_model(args.model)
         except ParameterError as exc:
             raise UserError(str(exc)) from None
+    # the model's tau_max, K_t and gamma set the bounds of a plausible current and torque
+    data = _load_file(args.data, arm=arm)
     h = float(data["time"][1] - data["time"][0])
     if abs(h - arm.h_s) > 1e-9 * arm.h_s:
-        arm = arm.replace(h_s=h)
-    if len(data["time"]) < 2000:
-        raise UserError(f"{args.data}: {len(data['time'])} samples; the diagnosis needs at "
-                        "least 2 s of data (2000 samples at 1 kHz)")
+        try:
+            arm = arm.replace(h_s=h).validate()
+        except ParameterError as exc:
+            raise UserError(f"{args.data}: sample period {h:g} s: {exc}") from None
+    duration = float(data["time"][-1] - data["time"][0])
+    if duration < MIN_DURATION - 0.5 * h:
+        raise UserError(f"{args.data}: {duration:g} s of data ({len(data['time'])} samples "
+                        f"every {h:g} s); the diagnosis needs at least {MIN_DURATION:g} s")
+    if h > MAX_PERIOD * (1 + 1e-9):
+        raise UserError(f"{args.data}: sample period {h:g} s; the diagnosis needs samples at "
+                        f"least every {MAX_PERIOD * 1e3:g} ms (it resolves the joints' "
+                        "vibration)")
     return data, arm, eff
 
 
 def _write_json(path: str | None, obj: dict) -> None:
     if not path:
         return
-    import json
+    from mrm_cosim.paths import atomic_write, dumps_strict
 
     out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".part")
-    tmp.write_text(json.dumps({k: v for k, v in obj.items() if not k.startswith("_")},
-                              indent=2, default=float) + "\n")
-    tmp.replace(out)
+    # strict JSON: a value that is not finite is written as null, never as a bare NaN
+    atomic_write(out, dumps_strict({k: v for k, v in obj.items() if not k.startswith("_")}))
     print(f"wrote {out}")
 
 
@@ -201,7 +257,7 @@ def _report(args, data, arm, eff, **kw) -> None:
 def cmd_synth(args: argparse.Namespace) -> int:
     """Synthetic measurements with hidden effects."""
     from mrm_cosim.diagnosis.synth import synthesize, write_measurements
-    from mrm_cosim.params import EFFECT_NAMES
+    from mrm_cosim.params import EFFECT_NAMES, ParameterError
 
     effects = [e for e in args.effect if e != "none"]
     for e in effects:
@@ -213,7 +269,14 @@ def cmd_synth(args: argparse.Namespace) -> int:
         raise UserError(f"--duration must be within [1, 3600] s, got {args.duration}")
     if not (args.output.endswith(".csv") or args.output.endswith(".csv.gz")):
         raise UserError(f"-o {args.output}: the file name must end in .csv or .csv.gz")
-    data = synthesize(effects, amplitude=args.amplitude, seed=args.seed, duration=args.duration)
+    if not 0 <= args.seed <= SEED_MAX:
+        raise UserError(f"--seed {args.seed}: must be an integer in [0, {SEED_MAX}]")
+    _out(args.output, "file", "-o")
+    try:
+        data = synthesize(effects, amplitude=args.amplitude, seed=args.seed,
+                          duration=args.duration)
+    except (ParameterError, ValueError) as exc:
+        raise UserError(str(exc)) from None
     write_measurements(args.output, data, include_true=args.with_truth)
     print(f"wrote {args.output}: {args.duration:g} s, hidden effects: "
           f"{', '.join(effects) or 'none'} (amplitude {args.amplitude:g}, seed {args.seed})")
@@ -283,6 +346,7 @@ def cmd_figures(args: argparse.Namespace) -> int:
     src = Path(args.results)
     if not src.is_file():
         raise UserError(f"{src}: no such results file")
+    _out(args.out, "folder", "--out", src)
     try:
         res = load_results_csv(src)
         paths = paper_figures(res, args.out)

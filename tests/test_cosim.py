@@ -199,7 +199,7 @@ def test_bad_wiring_lists_every_problem(fmus, tmp_path):
     probs = "\n".join(ei.value.problems)
     for part in ("has no variable 'theta_mea_1' (did you mean 'theta_meas_1'?)",
                  "input est.q_meas has 2 drivers",
-                 "plant.q_2 is a output, not an input",
+                 "plant.q_2 is an output, not an input",
                  "type mismatch, Integer -> Real",
                  "unknown instance 'ghost'",
                  "input plant.tau_cmd_2 is not connected",

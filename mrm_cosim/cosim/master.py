@@ -389,7 +389,7 @@ class Master:
     def __init__(self, scenario: Scenario, *, algorithm: str | None = None,
                  stop_time: float | None = None, accumulate_time: bool = False,
                  engine: str = "compiled") -> None:
-        from mrm_cosim.cosim.scenario import ALGORITHMS, ScenarioError
+        from mrm_cosim.cosim.scenario import ALGORITHMS, ScenarioError, check_stop_time
 
         sc = scenario
         problems = []
@@ -398,13 +398,7 @@ class Master:
         if engine not in ENGINES:
             problems.append(f"engine {engine!r} is not one of {ENGINES}")
         if stop_time is not None:
-            n = (stop_time - sc.start_time) / sc.step
-            if not math.isfinite(stop_time) or stop_time <= sc.start_time:
-                problems.append(f"stop time {stop_time!r} is not after the start time "
-                                f"{sc.start_time!r}")
-            elif abs(n - round(n)) > 1e-6 * max(1.0, n):
-                problems.append(f"stop time {stop_time!r} is not a whole number of "
-                                f"communication steps of {sc.step!r} s after the start")
+            problems += check_stop_time(sc.start_time, stop_time, sc.step)
         if problems:
             raise ScenarioError(sc.source, problems)
         self.scenario = sc

@@ -48,6 +48,9 @@ from pathlib import Path
 from typing import Any
 
 ALGORITHMS = ("jacobi", "gauss-seidel")
+#: most communication steps a run may have: 10^8 (28 hours at 1 ms). The recorded table is
+#: allocated before the run; a stop time of 1e20 s would otherwise fail deep inside numpy
+MAX_STEPS = 100_000_000
 
 
 class ScenarioError(ValueError):
@@ -285,13 +288,10 @@ def parse_scenario(data: dict[str, Any], source: str, base: Path, *,
         problems.append(f"record.every = {rec_every!r} must be an integer >= 1")
         rec_every = 1
 
-    if stop is not None and stop <= start:
+    if stop is not None and step is not None:
+        problems += check_stop_time(start, stop, step, what="experiment.stop_time")
+    elif stop is not None and stop <= start:
         problems.append(f"experiment.stop_time = {stop!r} is not after start_time = {start!r}")
-    elif step is not None and stop is not None:
-        n = (stop - start) / step
-        if abs(n - round(n)) > 1e-6 * max(1.0, n):
-            problems.append(f"stop_time - start_time = {stop - start!r} s is not a whole "
-                            f"number of communication steps of {step!r} s")
     sc = Scenario(name=str(data.get("name", Path(source).stem)), source=source,
                   components=comps, connections=conns,
                   step=float(step) if step is not None else math.nan,
@@ -299,6 +299,30 @@ def parse_scenario(data: dict[str, Any], source: str, base: Path, *,
                   algorithm=algorithm, order=order, record=record, record_every=rec_every,
                   description=str(data.get("description", "")))
     return sc, problems, missing_project
+
+
+def check_stop_time(start: float, stop: float, step: float, *,
+                    what: str = "stop time") -> list[str]:
+    """Problems with running from ``start`` to ``stop`` in steps of ``step`` (all seconds).
+
+    The stop time must be a finite number after the start, a whole number of steps after it,
+    and at most :data:`MAX_STEPS` steps after it. Returns the problems (empty when fine), each
+    naming ``what``.
+    """
+    if isinstance(stop, bool) or not isinstance(stop, int | float) or not math.isfinite(stop):
+        return [f"{what} = {stop!r} is not a finite number"]
+    if not stop > start:
+        return [f"{what} = {stop!r} is not after the start time {start!r}"]
+    if not (math.isfinite(step) and step > 0):
+        return []  # the step's own problem is reported
+    n = (stop - start) / step
+    if not n <= MAX_STEPS:
+        return [f"{what} = {stop!r} is {n:.3g} communication steps of {step!r} s after the "
+                f"start; at most {MAX_STEPS:.0e} steps are allowed"]
+    if abs(n - round(n)) > 1e-6 * max(1.0, n):
+        return [f"{what} = {stop!r}: stop - start = {stop - start!r} s is not a whole number "
+                f"of communication steps of {step!r} s"]
+    return []
 
 
 def _normpath(p: Path) -> str:
@@ -330,8 +354,12 @@ def load_scenario(path: str | Path, *, fmu_dir: str | Path | None = None,
     if not path.is_file():
         raise ScenarioError(str(path), [f"no scenario file at {path}"])
     try:
-        data = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ScenarioError(str(path), [f"cannot read: {exc.strerror or exc}"]) from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(str(path), [f"not UTF-8 text (byte at offset {exc.start})"]) from None
+    except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(str(path), [f"not valid TOML: {exc}"]) from None
     sc, problems, missing = parse_scenario(data, str(path), path.parent,
                                            fmu_dir=Path(fmu_dir) if fmu_dir else None)
@@ -359,6 +387,82 @@ def load_scenario(path: str | Path, *, fmu_dir: str | Path | None = None,
 
 
 # ------------------------------------------------------------------ wiring checks
+
+
+def _a(word: str) -> str:
+    """``word`` with its indefinite article ("an input", "a parameter")."""
+    return f"{'an' if word[:1].lower() in 'aeiou' else 'a'} {word}"
+
+
+def _plant_values(values: dict[str, float]) -> None:
+    """The checks :meth:`PlantStepper.from_values` makes, without building a plant (which
+    loads the compiled right-hand side: seconds, and not needed to export an SSP)."""
+    from mrm_cosim.params import ALL_FIELDS, ParameterError, split
+
+    for k, v in values.items():
+        if not math.isfinite(float(v)):
+            raise ParameterError(f"parameter {k} = {v!r} is not a finite number")
+    split({k: v for k, v in values.items() if k in ALL_FIELDS})
+    for k, lo in (("n_sub", 1), ("n_coarse", 0)):
+        v = values.get(k)
+        if v is not None and not (float(v) == int(v) and lo <= int(v) <= 10000):
+            raise ParameterError(f"parameter {k} = {v!r} is outside its allowed range (an "
+                                 f"integer) [{lo}, 10000]")
+
+
+def _parameter_checker(model_identifier: str):
+    """The function that validates a project FMU's parameter values (as the FMU does when it
+    leaves initialization mode), or None for other FMUs."""
+    if model_identifier == "MRMPlant":
+        return _plant_values
+    if model_identifier == "RarkfEstimator":
+        from mrm_cosim.estimator.adapter import EstimatorStepper
+
+        return EstimatorStepper.from_values
+    if model_identifier == "DecentralizedController":
+        from mrm_cosim.controller.adapter import ControllerCore
+
+        return ControllerCore.from_values
+    if model_identifier == "TrajectoryGenerator":
+        from mrm_cosim.controller.adapter import TrajectoryCore
+
+        return TrajectoryCore.from_values
+    return None
+
+
+def check_parameter_ranges(name: str, info: FmuInfo, values: dict[str, Any]) -> list[str]:
+    """Problems (at most one) with the parameter values of component ``name``.
+
+    For the project's FMUs every parameter, given or left at its start value, is checked
+    against its range exactly as the FMU checks it when it leaves initialization mode, so that
+    an impossible value (``m1 = -1``, ``n_sub = 0``, ``method = 99``) is refused while the
+    scenario loads instead of stopping a run that has already started writing results.
+    Other FMUs are not checked here (they check their own parameters).
+    """
+    from mrm_cosim.params import ParameterError
+
+    check = _parameter_checker(info.model_identifier)
+    if check is None:
+        return []
+    given = {k: val for k, val in values.items()
+             if k in info.variables and info.variables[k].causality == "parameter"}
+    if any(isinstance(val, bool) or not _number(val) or not math.isfinite(val)
+           for val in given.values()):
+        return []  # a string, a boolean or a NaN: reported by the loader, by name
+    full: dict[str, Any] = {}
+    for v in info.variables.values():
+        if v.causality == "parameter" and v.start is not None:
+            try:
+                x = float(v.start)
+            except (TypeError, ValueError):
+                continue
+            full[v.name] = int(x) if v.type == "Integer" and x.is_integer() else x
+    full.update(given)
+    try:
+        check(full)
+    except (ParameterError, ValueError, TypeError, OverflowError) as exc:
+        return [f"components.{name}.parameters: {exc}"]
+    return []
 
 
 def _suggest(name: str, options) -> str:
@@ -402,9 +506,10 @@ def check_wiring(sc: Scenario, *, missing_ok: bool = False) -> dict[str, FmuInfo
         a = var(c.src, c.out, f"connection {c}")
         b = var(c.dst, c.inp, f"connection {c}")
         if a is not None and a.causality != "output":
-            problems.append(f"connection {c}: {c.src}.{c.out} is a {a.causality}, not an output")
+            problems.append(f"connection {c}: {c.src}.{c.out} is {_a(a.causality)}, not an "
+                            "output")
         if b is not None and b.causality != "input":
-            problems.append(f"connection {c}: {c.dst}.{c.inp} is a {b.causality}, not an input")
+            problems.append(f"connection {c}: {c.dst}.{c.inp} is {_a(b.causality)}, not an input")
         if a is not None and b is not None and a.type != b.type:
             problems.append(f"connection {c}: type mismatch, {a.type} -> {b.type}")
         if a is not None and a.type not in ("Real", "Integer"):
@@ -425,11 +530,20 @@ def check_wiring(sc: Scenario, *, missing_ok: bool = False) -> dict[str, FmuInfo
                                 f"variable {p!r}{_suggest(p, info.variables)}")
                 continue
             if v.causality not in ("parameter", "input"):
-                problems.append(f"components.{name}.parameters.{p}: is an {v.causality}, only "
+                problems.append(f"components.{name}.parameters.{p}: is {_a(v.causality)}, only "
                                 "parameters and inputs can be given values")
             elif v.causality == "input" and (name, p) in drivers:
                 problems.append(f"input {name}.{p} is both connected and given a value")
-            if v.type == "Integer" and not (isinstance(val, int) or float(val).is_integer()):
+            if not ((_number(val) and math.isfinite(val)) or isinstance(val, bool)):
+                continue  # reported by the loader (a string, a list, a NaN)
+            if v.type in ("Real", "Integer") and isinstance(val, bool):
+                # TOML ``true`` is no mass: refusing it beats silently taking 1.0
+                problems.append(f"components.{name}.parameters.{p} = {str(val).lower()}: {p} "
+                                f"is {_a(v.type)}, not a boolean")
+            elif v.type == "Boolean" and not isinstance(val, bool):
+                problems.append(f"components.{name}.parameters.{p} = {val!r}: {p} is a "
+                                "Boolean (give true or false)")
+            elif v.type == "Integer" and not (isinstance(val, int) or float(val).is_integer()):
                 problems.append(f"components.{name}.parameters.{p} = {val!r}: {p} is an Integer")
             elif v.type not in ("Real", "Integer", "Boolean"):
                 problems.append(f"components.{name}.parameters.{p}: {v.type} is not supported")
@@ -455,10 +569,11 @@ def check_wiring(sc: Scenario, *, missing_ok: bool = False) -> dict[str, FmuInfo
                 problems.append(f"component {name} steps {h!r} s ({c.every} x {sc.step!r} s), "
                                 f"not a whole multiple of its sample period {pn} = {h_s!r} s: "
                                 f"set its {pn} or its 'every'")
+        problems += check_parameter_ranges(name, info, c.parameters)
     for inst, v in sc.record:
         x = var(inst, v, f"recorded variable {inst}.{v}")
         if x is not None and x.causality not in ("output", "input"):
-            problems.append(f"recorded variable {inst}.{v} is a {x.causality}; record outputs "
+            problems.append(f"recorded variable {inst}.{v} is {_a(x.causality)}; record outputs "
                             "or inputs")
         if x is not None and x.type not in ("Real", "Integer"):
             problems.append(f"recorded variable {inst}.{v}: {x.type} is not supported")

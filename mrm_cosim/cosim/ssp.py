@@ -19,6 +19,7 @@ FMU start values.
 from __future__ import annotations
 
 import atexit
+import math
 import shutil
 import tempfile
 import zipfile
@@ -30,6 +31,7 @@ from mrm_cosim.cosim.scenario import (
     Connection,
     Scenario,
     ScenarioError,
+    check_stop_time,
     check_wiring,
 )
 
@@ -125,9 +127,10 @@ def export_ssp(sc: Scenario, path: str | Path, *, algorithm: str | None = None,
                stop_time: float | None = None) -> Path:
     """Write ``sc`` as an SSP 1.0 archive at ``path`` (see the module doc); returns the path."""
     path = Path(path)
-    if stop_time is not None and stop_time <= sc.start_time:
-        raise ScenarioError(sc.source, [f"stop time {stop_time!r} is not after the start time"
-                                        f" {sc.start_time!r}"])
+    if stop_time is not None:
+        problems = check_stop_time(sc.start_time, stop_time, sc.step)
+        if problems:
+            raise ScenarioError(sc.source, problems)
     # one copy of each FMU file under resources/, names made unique if two differ
     sources: dict[str, str] = {}
     files: dict[Path, str] = {}
@@ -144,11 +147,15 @@ def export_ssp(sc: Scenario, path: str | Path, *, algorithm: str | None = None,
     ssd = build_ssd(sc, sources, algorithm=algorithm, stop_time=stop_time)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".part")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-        z.writestr("SystemStructure.ssd", ssd)
-        for p, arc in files.items():
-            z.write(p, arc, compress_type=zipfile.ZIP_STORED)
-    tmp.replace(path)
+    try:
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("SystemStructure.ssd", ssd)
+            for p, arc in files.items():
+                z.write(p, arc, compress_type=zipfile.ZIP_STORED)
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # never a stray .part
+        raise
     return path
 
 
@@ -158,12 +165,15 @@ def export_ssp(sc: Scenario, path: str | Path, *, algorithm: str | None = None,
 _EXTRACTED: list[str] = []
 
 
-def _cleanup() -> None:
-    for d in _EXTRACTED:
-        shutil.rmtree(d, ignore_errors=True)
+def cleanup_extracted() -> None:
+    """Remove every temporary folder :func:`extract_ssp` made. Registered with :mod:`atexit`;
+    a host that leaves through ``os._exit`` (which skips atexit) calls it first."""
+    while _EXTRACTED:
+        shutil.rmtree(_EXTRACTED.pop(), ignore_errors=True)
 
 
-atexit.register(_cleanup)
+_cleanup = cleanup_extracted  # the former name
+atexit.register(cleanup_extracted)
 
 
 def extract_ssp(path: str | Path, dest: str | Path | None = None) -> Path:
@@ -178,15 +188,49 @@ def extract_ssp(path: str | Path, dest: str | Path | None = None) -> Path:
     return dest
 
 
-def _params(pset: ET.Element) -> dict[str, float | int | bool]:
+def _drop(folder: Path) -> None:
+    """Remove ``folder`` now if :func:`extract_ssp` made it (a refused archive)."""
+    if str(folder) in _EXTRACTED:
+        _EXTRACTED.remove(str(folder))
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _float(text: str | None, what: str, problems: list[str]) -> float | None:
+    """``text`` as a finite float, or None with a problem naming ``what``."""
+    try:
+        v = float(text)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        problems.append(f"{what} = {text!r} is not a number")
+        return None
+    if not math.isfinite(v):
+        problems.append(f"{what} = {text!r} is not a finite number")
+        return None
+    return v
+
+
+def _params(pset: ET.Element, where: str, problems: list[str]) -> dict[str, float | int | bool]:
     out: dict[str, float | int | bool] = {}
     for p in pset.iter(_q("ssv:Parameter")):
         name = p.get("name", "")
-        for t, conv in (("Real", float), ("Integer", int),
-                        ("Boolean", lambda s: s.strip().lower() in ("true", "1"))):
-            e = p.find(_q(f"ssv:{t}"))
-            if e is not None:
-                out[name] = conv(e.get("value"))
+        what = f"{where} parameter {name}"
+        e = p.find(_q("ssv:Real"))
+        if e is not None:
+            v = _float(e.get("value"), what, problems)
+            if v is not None:
+                out[name] = v
+        e = p.find(_q("ssv:Integer"))
+        if e is not None:
+            try:
+                out[name] = int(e.get("value", "").strip())
+            except ValueError:
+                problems.append(f"{what} = {e.get('value')!r} is not an integer")
+        e = p.find(_q("ssv:Boolean"))
+        if e is not None:
+            b = (e.get("value") or "").strip().lower()
+            if b not in ("true", "false", "1", "0"):
+                problems.append(f"{what} = {e.get('value')!r} is not a boolean")
+            else:
+                out[name] = b in ("true", "1")
     return out
 
 
@@ -199,12 +243,41 @@ def load_ssp(path: str | Path, *, step: float | None = None) -> Scenario:
     src = Path(path)
     if not src.exists():
         raise ScenarioError(str(src), [f"no SSP at {src}"])
-    problems: list[str] = []
+    if not src.is_dir():
+        # the archive's own problems are named here, not as a missing file in a temp folder
+        try:
+            with zipfile.ZipFile(src) as z:
+                names = set(z.namelist())
+                bad = z.testzip()
+        except (zipfile.BadZipFile, OSError, EOFError) as exc:
+            raise ScenarioError(str(src), [f"not a readable SSP (zip) archive, truncated or "
+                                           f"damaged? ({exc})"]) from None
+        if bad is not None:
+            raise ScenarioError(str(src), [f"damaged SSP archive: member {bad!r} fails its "
+                                           "CRC check (truncated?)"])
+        if "SystemStructure.ssd" not in names:
+            raise ScenarioError(str(src), ["the archive has no SystemStructure.ssd at its top "
+                                           "level: not an SSP"])
+    elif not (src / "SystemStructure.ssd").is_file():
+        raise ScenarioError(str(src), ["the folder has no SystemStructure.ssd: not an SSP"])
+    folder = src if src.is_dir() else None
     try:
         folder = src if src.is_dir() else extract_ssp(src)
-        root = ET.parse(folder / "SystemStructure.ssd").getroot()
-    except (zipfile.BadZipFile, ET.ParseError, OSError) as exc:
+        sc = _read_ssd(src, folder, step)
+    except ScenarioError:
+        if folder is not None:
+            _drop(folder)
+        raise
+    except (zipfile.BadZipFile, ET.ParseError, OSError, EOFError) as exc:
+        if folder is not None:
+            _drop(folder)
         raise ScenarioError(str(src), [f"not a readable SSP archive: {exc}"]) from None
+    return sc
+
+
+def _read_ssd(src: Path, folder: Path, step: float | None) -> Scenario:
+    problems: list[str] = []
+    root = ET.parse(folder / "SystemStructure.ssd").getroot()
     system = root.find(_q("ssd:System"))
     if system is None:
         raise ScenarioError(str(src), ["SystemStructure.ssd has no ssd:System"])
@@ -225,23 +298,31 @@ def load_ssp(path: str | Path, *, step: float | None = None) -> Scenario:
                 if not f.is_file():
                     problems.append(f"component {name}: parameter file {ref!r} not found")
                     continue
-                params.update(_params(ET.parse(f).getroot()))
+                params.update(_params(ET.parse(f).getroot(), f"component {name}:", problems))
             else:
                 for ps in pb.iter(_q("ssv:ParameterSet")):
-                    params.update(_params(ps))
+                    params.update(_params(ps, f"component {name}:", problems))
                     break
         for an in c.iter(_q("ssc:Annotation")):
             hint = an.find(_q("osp:StepSizeHint"))
             if an.get("type") == OSP_TYPE and hint is not None:
-                every_hint[name] = float(hint.get("value"))
+                v = _float(hint.get("value"), f"component {name}: osp:StepSizeHint",
+                           problems)
+                if v is not None and v > 0:
+                    every_hint[name] = v
+                elif v is not None:
+                    problems.append(f"component {name}: osp:StepSizeHint = {v!r} is not > 0")
         comps[name] = Component(name, fmu, params)
     conns = []
     for c in system.iter(_q("ssd:Connection")):
         conns.append(Connection(c.get("startElement", ""), c.get("startConnector", ""),
                                 c.get("endElement", ""), c.get("endConnector", "")))
     de = root.find(_q("ssd:DefaultExperiment"))
-    start = float(de.get("startTime", 0.0)) if de is not None else 0.0
-    stop = de.get("stopTime") if de is not None else None
+    start = 0.0
+    if de is not None and de.get("startTime") is not None:
+        start = _float(de.get("startTime"), "ssd:DefaultExperiment startTime", problems)
+        start = 0.0 if start is None else start
+    stop_text = de.get("stopTime") if de is not None else None
     osp_step = None
     mrm_exp = None
     record: list[tuple[str, str]] = []
@@ -249,29 +330,56 @@ def load_ssp(path: str | Path, *, step: float | None = None) -> Scenario:
         if an.get("type") == OSP_TYPE:
             fs = an.find(f"{_q('osp:Algorithm')}/{_q('osp:FixedStepAlgorithm')}")
             if fs is not None:
-                osp_step = float(fs.get("baseStepSize"))
+                osp_step = _float(fs.get("baseStepSize"), "osp:FixedStepAlgorithm "
+                                  "baseStepSize", problems)
+                if osp_step is not None and not osp_step > 0:
+                    problems.append(f"osp:FixedStepAlgorithm baseStepSize = {osp_step!r} is "
+                                    "not a positive number of seconds")
+                    osp_step = None
         elif an.get("type") == MRM_TYPE:
             mrm_exp = an.find(_q("mrm:Experiment"))
             for v in an.iter(_q("mrm:Variable")):
-                inst, var = v.get("name").split(".", 1)
+                ref = v.get("name") or ""
+                if "." not in ref:
+                    problems.append(f"mrm:Variable {ref!r} is not of the form instance.variable")
+                    continue
+                inst, var = ref.split(".", 1)
                 record.append((inst, var))
-    h = step or osp_step or (float(mrm_exp.get("step")) if mrm_exp is not None else None)
+    mrm_step = None
+    if mrm_exp is not None and mrm_exp.get("step") is not None:
+        mrm_step = _float(mrm_exp.get("step"), "mrm:Experiment step", problems)
+    h = step or osp_step or mrm_step
     if h is None or not h > 0:
-        problems.append("no communication step: the SSP has no osp:FixedStepAlgorithm "
-                        "baseStepSize (give one)")
-        h = 1.0
-    if stop is None:
+        if not any("baseStepSize" in q or "mrm:Experiment step" in q for q in problems):
+            problems.append("no communication step: the SSP has no osp:FixedStepAlgorithm "
+                            "baseStepSize (give one)")
+        h = math.nan
+    stop = start
+    if stop_text is None:
         problems.append("ssd:DefaultExperiment has no stopTime")
-        stop = start
+    else:
+        v = _float(stop_text, "ssd:DefaultExperiment stopTime", problems)
+        if v is not None:
+            stop = v
+            problems += check_stop_time(start, stop, h, what="ssd:DefaultExperiment stopTime")
     for name, hint in every_hint.items():
         if name in comps:
-            comps[name].every = max(1, round(hint / h))
+            comps[name].every = max(1, round(hint / h)) if h > 0 else 1
     if not record:
         record = list(dict.fromkeys((c.src, c.out) for c in conns))
     algorithm = mrm_exp.get("algorithm", "jacobi") if mrm_exp is not None else "jacobi"
     order = (mrm_exp.get("order").split() if mrm_exp is not None and mrm_exp.get("order")
              else None)
-    rec_every = int(mrm_exp.get("recordEvery", 1)) if mrm_exp is not None else 1
+    rec_every = 1
+    if mrm_exp is not None:
+        try:
+            rec_every = int(mrm_exp.get("recordEvery", "1"))
+        except ValueError:
+            rec_every = 0
+        if rec_every < 1:
+            problems.append(f"mrm:Experiment recordEvery = {mrm_exp.get('recordEvery')!r} "
+                            "must be an integer >= 1")
+            rec_every = 1
     if problems:
         raise ScenarioError(str(src), problems)
     return Scenario(name=root.get("name") or src.stem, source=str(src), components=comps,

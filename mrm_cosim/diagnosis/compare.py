@@ -237,7 +237,9 @@ def _ccf(r: np.ndarray, x: np.ndarray, lags: int) -> np.ndarray:
     n = len(r)
     out = np.empty(2 * lags + 1)
     for i, k in enumerate(range(-lags, lags + 1)):
-        if k >= 0:
+        if abs(k) >= n:
+            out[i] = 0.0  # a short file (few decimated samples): no overlap at this lag
+        elif k >= 0:
             out[i] = float(r[k:] @ x[:n - k]) / n
         else:
             out[i] = float(r[:n + k] @ x[-k:]) / n

@@ -302,7 +302,10 @@ def improve(data: dict[str, np.ndarray], effects_to_add: list[str],
 
 def save_model(path: str | Path, arm: ArmParams, effects: Effects) -> Path:
     """Write a model file (TOML): the arm fields and effect fields that differ from the
-    reference. ``compare``, ``diagnose``, ``improve`` (``--model``) and FMU parameters take it."""
+    reference. ``compare``, ``diagnose``, ``improve`` (``--model``) and FMU parameters take it.
+    Missing parent folders are created (as ``--json`` does); the write is atomic."""
+    from mrm_cosim.paths import atomic_write
+
     path = Path(path)
     ref_a, ref_e = ArmParams(), Effects()
     lines = ["# mrm-cosim model: differences from the reference arm (MODEL.md)", "[arm]"]
@@ -311,30 +314,57 @@ def save_model(path: str | Path, arm: ArmParams, effects: Effects) -> Path:
     lines += ["", "[effects]"]
     lines += [f"{f.name} = {getattr(effects, f.name)!r}" for f in fields(Effects)
               if getattr(effects, f.name) != getattr(ref_e, f.name)]
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(path)
-    return path
+    return atomic_write(path, "\n".join(lines) + "\n")
 
 
 def load_model(path: str | Path) -> tuple[ArmParams, Effects]:
-    """Read a model file written by :func:`save_model`; bad entries raise ParameterError."""
+    """Read a model file written by :func:`save_model`.
+
+    Raises
+    ------
+    ParameterError
+        One line naming the file and what is wrong: unreadable or not UTF-8, not TOML, a
+        section other than ``[arm]`` and ``[effects]`` or one that is not a table, an unknown
+        name, a value that is not a number (strings, lists, tables and booleans are refused:
+        ``true`` is no friction level), or a value outside its range.
+    """
+    p = str(path)
     try:
-        doc = tomllib.loads(Path(path).read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ParameterError(f"model file {path}: {exc}") from None
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise ParameterError(f"model file {p}: cannot read: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise ParameterError(f"model file {p}: line {line}: not UTF-8 text (byte "
+                             f"0x{raw[exc.start]:02x} at offset {exc.start})") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"model file {p}: not valid TOML: {exc}") from None
     unknown = set(doc) - {"arm", "effects"}
     if unknown:
-        raise ParameterError(f"model file {path}: unknown section [{sorted(unknown)[0]}]")
-    arm_f = {f.name for f in fields(ArmParams)}
-    eff_f = {f.name for f in fields(Effects)}
-    a = doc.get("arm", {})
-    e = doc.get("effects", {})
-    for k in a:
-        if k not in arm_f:
-            raise ParameterError(f"model file {path}: unknown arm parameter {k}")
-    for k in e:
-        if k not in eff_f:
-            raise ParameterError(f"model file {path}: unknown effect parameter {k}")
-    return (ArmParams(**{k: float(v) for k, v in a.items()}).validate(),
-            Effects(**{k: float(v) for k, v in e.items()}).validate())
+        raise ParameterError(f"model file {p}: unknown section [{sorted(unknown)[0]}] (known: "
+                             "[arm], [effects])")
+    values: dict[str, dict[str, float]] = {}
+    for section, names in (("arm", {f.name for f in fields(ArmParams)}),
+                           ("effects", {f.name for f in fields(Effects)})):
+        table = doc.get(section, {})
+        if not isinstance(table, dict):
+            raise ParameterError(f"model file {p}: {section} must be a table ([{section}]), "
+                                 f"found {type(table).__name__} {table!r:.40}")
+        values[section] = {}
+        for k, v in table.items():
+            if k not in names:
+                what = "arm parameter" if section == "arm" else "effect parameter"
+                raise ParameterError(f"model file {p}: unknown {what} {k}")
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                shown = str(v).lower() if isinstance(v, bool) else f"{v!r:.40}"
+                raise ParameterError(f"model file {p}: [{section}] {k} = {shown}: a number "
+                                     f"is expected, found {type(v).__name__}")
+            values[section][k] = float(v)
+    try:
+        return (ArmParams(**values["arm"]).validate(), Effects(**values["effects"]).validate())
+    except ParameterError as exc:
+        raise ParameterError(f"model file {p}: {exc}") from None

@@ -161,10 +161,8 @@ def write_measurements(path: str | Path, data: dict[str, np.ndarray],
     lines = [",".join(names)]
     lines += [",".join(repr(float(v)) for v in row) for row in arr]
     text = "\n".join(lines) + "\n"
-    tmp = path.with_name(path.name + ".part")
+    from mrm_cosim.paths import atomic_write
+
     if path.name.endswith(".gz"):
-        tmp.write_bytes(gzip.compress(text.encode(), compresslevel=6, mtime=0))
-    else:
-        tmp.write_text(text)
-    tmp.replace(path)
-    return path
+        return atomic_write(path, gzip.compress(text.encode(), compresslevel=6, mtime=0))
+    return atomic_write(path, text)
