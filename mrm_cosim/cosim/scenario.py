@@ -100,6 +100,8 @@ class Scenario:
     #: inputs without a connection or value keep their FMU start value (SSP import) instead of
     #: being an error
     allow_unconnected: bool = False
+    #: the temporary folder an SSP archive was unpacked into (removed at exit), else None
+    extracted: Path | None = None
 
     @property
     def n_steps(self) -> int:
@@ -345,11 +347,16 @@ def load_scenario(path: str | Path, *, fmu_dir: str | Path | None = None,
     """
     path = Path(path)
     if path.suffix.lower() == ".ssp":
-        from mrm_cosim.cosim.ssp import load_ssp
+        from mrm_cosim.cosim.ssp import _drop, load_ssp
 
         sc = load_ssp(path)
         if check:
-            check_wiring(sc)
+            try:
+                check_wiring(sc)
+            except ScenarioError:
+                if sc.extracted is not None:  # the refused archive's unpacked copy goes now
+                    _drop(sc.extracted)
+                raise
         return sc
     if not path.is_file():
         raise ScenarioError(str(path), [f"no scenario file at {path}"])

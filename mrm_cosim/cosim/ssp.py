@@ -264,6 +264,7 @@ def load_ssp(path: str | Path, *, step: float | None = None) -> Scenario:
     try:
         folder = src if src.is_dir() else extract_ssp(src)
         sc = _read_ssd(src, folder, step)
+        sc.extracted = None if src.is_dir() else folder
     except ScenarioError:
         if folder is not None:
             _drop(folder)
