@@ -422,6 +422,37 @@ def test_fuzz_arbitrary_bytes(tmp_path, raw):
     _check_loader(tmp_path, raw, "b.csv")
 
 
+_BOUNDED = {"q_ref": 100.0, "q_meas": 100.0, "theta_meas": 1e4, "current": 0.12 / 0.035 * 100,
+            "tau_cmd": 12.0}
+
+
+@settings(derandomize=True, max_examples=150, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(column=st.sampled_from([c for c in REQUIRED if c != "time"] + ["tau_sensor_1"]),
+       row=st.integers(0, N - 1), factor=st.floats(1.0001, 1e300), negative=st.booleans(),
+       quoted_rows=st.booleans())
+def test_fuzz_physically_absurd_values(tmp_path, column, row, factor, negative, quoted_rows):
+    """Any value beyond what the arm can produce is refused naming its line and column, on
+    the fast path and on the line-by-line scan (a quoted field spanning lines before it)."""
+    stem = column.rsplit("_", 1)[0]
+    bound = _BOUNDED.get(stem, 1200.0)
+    rows = small_rows(extra=("tau_sensor_1", "note"))
+    for r in rows[1:]:
+        for j in range(1, len(r)):
+            r[j] = "0.5"
+    value = (-1 if negative else 1) * bound * factor
+    rows[row + 1][rows[0].index(column)] = repr(value)
+    line = row + 2
+    if quoted_rows:  # an unused field of line 2 spans two lines: later samples move down
+        rows[1][-1] = '"a\nb"'
+        line += row > 0
+    p = write(tmp_path, text_of(rows), "absurd.csv")
+    with pytest.raises(MeasurementError) as ei:
+        load_measurements(p)
+    msg = str(ei.value)
+    assert f"line {line}, column {column}: " in msg and "beyond what the arm" in msg, msg
+
+
 def test_fast_path_refuses_what_the_scan_refuses():
     text = text_of(small_rows())
     header = _header(text, "x")  # type: ignore[arg-type]
