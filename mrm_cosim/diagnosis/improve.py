@@ -10,6 +10,11 @@ sensor noise alone gives, :func:`~mrm_cosim.diagnosis.residuals.noise_level` ave
 :data:`NOISE_REALIZATIONS` quantization offsets, floored at 0). The total RMS, noise included,
 is reported beside it (``total_before``, ``total_after``).
 
+The weights and the noise level come from the model a run *starts* from (sensor noise reaches
+the residuals through that model's equations), so the error is in units of that model's noise:
+re-running with the saved model (``--model``) gives an ``error_before`` that differs from the
+first run's ``error_after`` by design (issue 11, S4). Compare errors within one run.
+
 Fit and error use the motor rows in their reversal-aware form (``speed_band``,
 :func:`~mrm_cosim.diagnosis.residuals.band_motor_rows`): filtered consistently with the
 acceleration estimate, and with the friction's sign taken as unknown where the estimated speed
