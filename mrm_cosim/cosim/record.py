@@ -19,12 +19,16 @@ def write_csv(res: Results, path: str | Path) -> Path:
     tmp = path.with_suffix(path.suffix + ".part")
     names = list(res.columns)
     cols = [res.time] + [res.columns[n] for n in names]
-    with tmp.open("w", newline="") as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(["time", *names])
-        for row in zip(*(c.tolist() for c in cols), strict=True):
-            w.writerow([repr(v) for v in row])
-    tmp.replace(path)
+    try:
+        with tmp.open("w", newline="") as f:
+            w = csv.writer(f, lineterminator="\n")
+            w.writerow(["time", *names])
+            for row in zip(*(c.tolist() for c in cols), strict=True):
+                w.writerow([repr(v) for v in row])
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # a full disk or Ctrl-C leaves no stray .part
+        raise
     return path
 
 
