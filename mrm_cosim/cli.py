@@ -198,12 +198,14 @@ def _load_data_and_model(args: argparse.Namespace):
 
     # every output is checked before the (long) work starts
     inputs = (args.data, getattr(args, "model", None))
+    seen: dict[Path, str] = {}
     for opt, kind in (("json", "file"), ("save_model", "file"), ("report", "folder")):
         if getattr(args, opt, None):
-            _out(getattr(args, opt), kind, f"--{opt.replace('_', '-')}", *inputs)
-    if getattr(args, "json", None) and getattr(args, "save_model", None) and \
-            Path(args.json).resolve() == Path(args.save_model).resolve():
-        raise UserError(f"--json and --save-model both name {args.json}")
+            name = f"--{opt.replace('_', '-')}"
+            p = _out(getattr(args, opt), kind, name, *inputs).resolve()
+            if p in seen:
+                raise UserError(f"{seen[p]} and {name} both name {getattr(args, opt)}")
+            seen[p] = name
     arm, eff = ArmParams(), Effects()
     if getattr(args, "model", None):
         from mrm_cosim.diagnosis.improve import load_model

@@ -473,3 +473,12 @@ def test_save_model_and_json_create_their_folders(capsys, data_file, tmp_path):
     _strict(j.read_text())
     assert m.is_file()
     assert main(["compare", str(data_file), "--model", str(m)]) == 0
+
+
+def test_two_outputs_on_one_path_refused(capsys, data_file, tmp_path):
+    p = tmp_path / "r"
+    refused(capsys, ["compare", data_file, "--json", p, "--report", p],
+            r"--json and --report both name")
+    refused(capsys, ["improve", data_file, "--add", "stribeck", "--json", p,
+                     "--save-model", p], r"--json and --save-model both name")
+    assert not p.exists()
