@@ -261,14 +261,15 @@ def test_cli_run_out_of_range_writes_nothing(fmu_dir, tmp_path):
     (float("nan"), r"stop time = nan is not a finite number"),
     (1e20, r"at most 1e\+08 steps"),
 ])
-def test_stop_time_override_is_finite_and_fits(fmu_dir, stop, what):
+def test_stop_time_override_is_finite_and_fits(fmu_dir, tmp_path, stop, what):
     sc = load_scenario(SMOKE, fmu_dir=fmu_dir)
     with pytest.raises(ScenarioError, match=what):
         Master(sc, stop_time=stop)
     from mrm_cosim.cosim.ssp import export_ssp
 
     with pytest.raises(ScenarioError, match=what):
-        export_ssp(sc, Path(tempfile.gettempdir()) / "never-written.ssp", stop_time=stop)
+        export_ssp(sc, tmp_path / "never-written.ssp", stop_time=stop)
+    assert not list(tmp_path.iterdir())
 
 
 def test_unreadable_scenario_is_one_line(monkeypatch, capsys, tmp_path):
