@@ -13,12 +13,6 @@ from pathlib import Path
 
 import numpy as np
 
-#: the diagnosis (compare, diagnose, improve) needs this much data, in seconds, whatever the
-#: sample period: its windows and noise estimates are set in seconds
-MIN_DURATION = 2.0
-#: and samples at least this often (s): its smoothing windows (21 and 41 samples) are tuned at
-#: 1 kHz; at 2 ms they span 0.08 s, beyond that they blur the joints' 50-100 Hz vibration
-MAX_PERIOD = 0.002
 #: largest --seed (the plant's noise seed is a float parameter, exact up to 2**53)
 SEED_MAX = 2**53
 
@@ -222,14 +216,13 @@ def _load_data_and_model(args: argparse.Namespace):
             arm = arm.replace(h_s=h).validate()
         except ParameterError as exc:
             raise UserError(f"{args.data}: sample period {h:g} s: {exc}") from None
-    duration = float(data["time"][-1] - data["time"][0])
-    if duration < MIN_DURATION - 0.5 * h:
-        raise UserError(f"{args.data}: {duration:g} s of data ({len(data['time'])} samples "
-                        f"every {h:g} s); the diagnosis needs at least {MIN_DURATION:g} s")
-    if h > MAX_PERIOD * (1 + 1e-9):
-        raise UserError(f"{args.data}: sample period {h:g} s; the diagnosis needs samples at "
-                        f"least every {MAX_PERIOD * 1e3:g} ms (it resolves the joints' "
-                        "vibration)")
+    from mrm_cosim.measurements import MeasurementError
+    from mrm_cosim.measurements.io import check_for_diagnosis
+
+    try:
+        check_for_diagnosis(data, args.data)
+    except MeasurementError as exc:
+        raise UserError(str(exc)) from None
     return data, arm, eff
 
 

@@ -59,6 +59,12 @@ LINK_ANGLE_MAX = 100.0
 RANGE_FACTOR = 100.0
 #: shortest sample period (s) a file may have; the arm's sensors sample at about 1 kHz
 MIN_PERIOD = 1e-6
+#: the diagnosis (compare, diagnose, improve) needs this much data, in seconds, whatever the
+#: sample period: its windows and noise estimates are set in seconds
+DIAGNOSIS_MIN_DURATION = 2.0
+#: and samples at least this often (s): its smoothing windows (21 and 41 samples) are tuned at
+#: 1 kHz; at 2 ms they span 0.08 s, beyond that they blur the joints' 50-100 Hz vibration
+DIAGNOSIS_MAX_PERIOD = 0.002
 
 
 class MeasurementError(ValueError):
@@ -344,6 +350,28 @@ def load_measurements(path: str | Path, *, arm=None) -> dict[str, np.ndarray]:
             k, name, msg = absurd
             raise MeasurementError(f"{p}: line {lines[k]}, column {name}: {msg}")
     return {header[i]: c for i, c in zip(keep, cols, strict=True)}
+
+
+def check_for_diagnosis(data: dict[str, np.ndarray], source: str | Path) -> None:
+    """Refuse a loaded file too short or too coarse for the diagnosis tools.
+
+    Raises
+    ------
+    MeasurementError
+        One line naming ``source``: less than :data:`DIAGNOSIS_MIN_DURATION` seconds of data,
+        or a sample period above :data:`DIAGNOSIS_MAX_PERIOD`.
+    """
+    t = data["time"]
+    h = float(t[1] - t[0])
+    duration = float(t[-1] - t[0])
+    p = _name(Path(source))
+    if duration < DIAGNOSIS_MIN_DURATION - 0.5 * h:
+        raise MeasurementError(f"{p}: {duration:g} s of data ({len(t)} samples every {h:g} s); "
+                               f"the diagnosis needs at least {DIAGNOSIS_MIN_DURATION:g} s")
+    if h > DIAGNOSIS_MAX_PERIOD * (1 + 1e-9):
+        raise MeasurementError(f"{p}: sample period {h:g} s; the diagnosis needs samples at "
+                               f"least every {DIAGNOSIS_MAX_PERIOD * 1e3:g} ms (it resolves "
+                               "the joints' vibration)")
 
 
 def extra_columns(path: str | Path) -> list[str]:
