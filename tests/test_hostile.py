@@ -6,6 +6,7 @@ one line on stderr and exit status 2, nothing written, no stray files; every JSO
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -48,9 +49,10 @@ def _strict(text: str):
     return json.loads(text, parse_constant=bad)
 
 
-def _cli(*args: str) -> subprocess.CompletedProcess:
+def _cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "mrm_cosim.cli", *map(str, args)],
-                          capture_output=True, text=True, timeout=300)
+                          capture_output=True, text=True, timeout=300,
+                          env=None if env is None else {**os.environ, **env})
 
 
 @pytest.fixture(scope="module")
@@ -380,10 +382,11 @@ tau_cmd_2 = 0.0
 variables = ["plant.q_1"]
 """)
     ssp = export_ssp(load_scenario(s, fmu_dir=fmu_dir), tmp_path / "div.ssp")
-    before = _ssp_temps()
-    r = _cli("run", ssp, "--out", tmp_path / "out", "--no-plots")
+    tmp = tmp_path / "tmp"  # the run's own temporary folder: nothing else writes there
+    tmp.mkdir()
+    r = _cli("run", ssp, "--out", tmp_path / "out", "--no-plots", env={"TMPDIR": str(tmp)})
     assert r.returncode == 1, r.stderr
-    assert _ssp_temps() == before
+    assert list(tmp.iterdir()) == []
 
 
 # ---------------------------------------------------------------- output paths (D1, D2, T7)
