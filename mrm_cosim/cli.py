@@ -186,16 +186,35 @@ def _write_json(path: str | None, obj: dict) -> None:
     print(f"wrote {out}")
 
 
-def _report(args, data, arm, eff, **kw) -> None:
-    if not getattr(args, "report", None):
-        return
-    try:
+def _findings(args: argparse.Namespace, data, arm, eff, **kw):
+    """Compare once; the verdict, the JSON and the report all read the returned Findings."""
+    from mrm_cosim.diagnosis.compare import analyse
+    from mrm_cosim.diagnosis.verdict import Findings, fingerprint
+
+    return Findings(source=args.data, fingerprint=fingerprint(args.data, arm, eff),
+                    analysis=analyse(data, arm, eff), **kw)
+
+
+def _render(args: argparse.Namespace, findings, data, result: dict, details: list[str]) -> None:
+    """Print the verdict (then the details), write the JSON (the command's result with the
+    verdict) and the report, all from ``findings``."""
+    from dataclasses import asdict
+
+    from mrm_cosim.diagnosis.verdict import verdict
+
+    v = verdict(findings)
+    for line in v.lines():
+        print(line)
+    if details:
+        print("details:")
+        for line in details:
+            print("  " + line)
+    _write_json(args.json, {**result, "verdict": asdict(v)})
+    if getattr(args, "report", None):
         from mrm_cosim.diagnosis.report import write_report
-    except ImportError:
-        print("note: the report module is not available in this version; no pictures written")
-        return
-    paths = write_report(data, args.report, arm=arm, effects=eff, **kw)
-    print(f"wrote {len(paths)} report files to {args.report}")
+
+        path = write_report(findings, args.report, data)
+        print(f"wrote {path}")
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
@@ -222,36 +241,33 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     """How well the model fits, per signal, and where it fails."""
-    from mrm_cosim.diagnosis.compare import compare, summary_lines
+    from mrm_cosim.diagnosis.compare import summary_lines
 
     data, arm, eff = _load_data_and_model(args)
-    res = compare(data, arm, eff)
-    for line in summary_lines(res):
-        print(line)
-    _write_json(args.json, res)
-    _report(args, data, arm, eff, compare_result=res)
+    f = _findings(args, data, arm, eff)
+    _render(args, f, data, f.analysis.result, summary_lines(f.analysis.result))
     return 0
 
 
 def cmd_diagnose(args: argparse.Namespace) -> int:
-    """Rank the vocabulary's effects by evidence."""
+    """Where the model fails and which effect of the vocabulary is missing."""
     from mrm_cosim.diagnosis.diagnose import diagnose
 
     data, arm, eff = _load_data_and_model(args)
     res = diagnose(data, arm, eff)
-    print(f"missing effects: {', '.join(res['missing_effects'])}")
-    print(f"{'effect':18s} {'score':>9s} {'explained':>9s}  note")
+    f = _findings(args, data, arm, eff, diagnosis=res)
+    table = [f"{'effect':18s} {'score':>9s} {'explained':>9s}  note"]
     for c in res["candidates"]:
         note = "missing" if c.get("missing") else (c.get("note") or "")
-        print(f"{c['effect']:18s} {c['score']:9.1f} {c['explained_fraction']:9.3f}  {note}")
-    _write_json(args.json, res)
-    _report(args, data, arm, eff, diagnosis=res)
+        table.append(f"{c['effect']:18s} {c['score']:9.1f} {c['explained_fraction']:9.3f}  "
+                     f"{note}")
+    _render(args, f, data, res, table)
     return 0
 
 
 def cmd_improve(args: argparse.Namespace) -> int:
     """Add effects, fit them on the first 70 %, report the held-out error."""
-    from mrm_cosim.diagnosis.improve import fit_effects, save_model
+    from mrm_cosim.diagnosis.improve import fit_model, save_model
     from mrm_cosim.params import EFFECT_NAMES, ParameterError
 
     for e in args.add:
@@ -259,20 +275,23 @@ def cmd_improve(args: argparse.Namespace) -> int:
             raise UserError(f"--add {e}: unknown effect; known: {', '.join(EFFECT_NAMES)}")
     data, arm, eff = _load_data_and_model(args)
     try:
-        res = fit_effects(data, list(dict.fromkeys(args.add)), arm, eff)
+        imp = fit_model(data, list(dict.fromkeys(args.add)), arm, eff)
     except ParameterError as exc:
         raise UserError(str(exc)) from None
-    print(f"effects added: {', '.join(res['effects'])}")
-    for k, v in res["parameters"].items():
-        print(f"  {k} = {v:.6g}")
-    print(f"held-out error (last {1 - res['split']['train_fraction']:.0%}): "
-          f"{res['error_before']:.3f} -> {res['error_after']:.3f}  "
-          f"(reduction {res['reduction']:.1%})")
-    _write_json(args.json, res)
+    f = _findings(args, data, arm, eff, improvement=imp)
+    if getattr(args, "report", None):
+        # a diagnose run on the same file and model into the same report: show its diagnosis
+        from mrm_cosim.diagnosis.report import earlier_diagnosis
+
+        f.diagnosis = earlier_diagnosis(args.report, f.fingerprint)
+        if f.diagnosis is not None:
+            f.diagnosis_note = (f"diagnosis from the earlier `mrm-cosim diagnose` of "
+                                f"{args.data} with this model ({args.report})")
+    details = ["parameters: " + ", ".join(f"{k} = {v:.6g}" for k, v in imp.parameters.items())]
+    _render(args, f, data, imp.to_dict(), details)
     if args.save_model:
-        save_model(args.save_model, res["_arm"], res["_effects"])
+        save_model(args.save_model, imp.arm, imp.model_effects)
         print(f"wrote model {args.save_model} (use with --model, or as FMU parameters)")
-    _report(args, data, arm, eff, improvement=res)
     return 0
 
 
@@ -354,7 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
         d.add_argument("data", help="measurement file (.csv or .csv.gz, MEASUREMENTS.md)")
         d.add_argument("--model", default=None, help="model file from improve --save-model")
         d.add_argument("--json", default=None, help="write the result as JSON to this file")
-        d.add_argument("--report", default=None, help="write pictures to this folder")
+        d.add_argument("--report", default=None, metavar="DIR",
+                       help="write the verdict and its pictures as one HTML file, "
+                            "DIR/index.html")
         if name == "improve":
             d.add_argument("--add", action="append", required=True, metavar="EFFECT",
                            help="effect to add (repeat for several)")

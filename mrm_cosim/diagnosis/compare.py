@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 import time as _time
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats
@@ -512,15 +513,38 @@ def _failure_windows(t: np.ndarray, u: np.ndarray, lo: int, hi: int) -> dict:
 # --------------------------------------------------------------------------------------------
 
 
+@dataclass
 class Analysis:
-    """Arrays behind :func:`compare` (used by ``report.py``) and the JSON-ready ``result``."""
+    """What :func:`analyse` computed: the JSON-ready ``result`` and the arrays behind it.
 
-    def __init__(self, **kw) -> None:
-        self.__dict__.update(kw)
+    The report draws the arrays, the verdict reads ``result``; neither computes anything again.
+    """
+
+    result: dict  # JSON-ready (what :func:`compare` returns)
+    sig: Signals
+    pred: dict  # :func:`window_predictions`
+    meas: dict  # :func:`measured_signals`
+    r: np.ndarray  # N x 6 smoothed residuals (raw units)
+    u: np.ndarray  # N x 6 residuals in noise levels, mean removed
+    idx: np.ndarray  # decimated samples of the statistics
+    lo: int  # first and last (exclusive) sample of the statistics
+    hi: int
+    noise: np.ndarray  # per-channel noise level (raw units)
+    tau_f: np.ndarray  # model flexspline torque at ``idx`` (len(idx) x 2)
+    w: np.ndarray  # N x 2 joint speed theta_dot / gamma
+    arm: ArmParams
+    effects: Effects
 
 
 def analyse(data: dict[str, np.ndarray], arm: ArmParams | None = None,
             effects: Effects | None = None) -> Analysis:
+    """Fit, residual statistics, failure windows and regimes of ``(arm, effects)`` on ``data``.
+
+    Returns
+    -------
+    Analysis
+        ``result`` is what :func:`compare` returns; the arrays are kept for the report.
+    """
     t_start = _time.perf_counter()
     arm = (arm or ArmParams()).validate()
     effects = (effects or Effects()).validate()

@@ -298,6 +298,22 @@ def diagnose(data: dict[str, np.ndarray], arm: ArmParams | None = None,
         f, p, frac, beta, _ = _test(pr, design(exclude=name), cols, n_tests)
         final[name] = {"score": float(f), "p_value": p, "explained_fraction": float(frac),
                        "variant": v.label, "parameters": _params(v, beta)}
+    # every other candidate given the chosen ones: why it was not chosen (the verdict's
+    # runners-up; with nothing chosen this repeats the marginal test)
+    given: dict[str, dict] = {}
+    x_all = design()
+    for name in pr.variants:
+        if name in unident or name in final:
+            continue
+        best = _best_variant(pr, name, x_all, n_tests)
+        if best is None:
+            continue
+        v, (f, p, frac, beta, _), _ = best
+        reason = ("p_value" if p >= alpha else "fraction" if frac < min_fraction
+                  else "outranked")
+        given[name] = {"given": [nm for nm, _, _ in chosen], "score": float(f), "p_value": p,
+                       "explained_fraction": float(frac), "variant": v.label,
+                       "rejected_by": reason}
     # ranked by entry: the first pick has the most evidence on its own. (Ranking by the final
     # conditional score put a small term first when an effect of another form than the
     # candidates' is explained in part by several of them: each takes some of the main one's
@@ -314,6 +330,8 @@ def diagnose(data: dict[str, np.ndarray], arm: ArmParams | None = None,
         c["missing"] = name in final
         if name in final:
             c["conditional"] = final[name]
+        elif name in given:
+            c["given_missing"] = given[name]
         cands.append(c)
     rank = {name: i for i, name in enumerate(order)}
     cands.sort(key=lambda c: (not c.get("missing", False), rank.get(c["effect"], 0),
@@ -332,5 +350,11 @@ def diagnose(data: dict[str, np.ndarray], arm: ArmParams | None = None,
             "explained_by_missing_effects": float(1 - rss_all / rss_base) if rss_base else 0.0,
         },
         "method": {"alpha": alpha, "min_fraction": min_fraction, "tests": n_tests,
+                   "rejected_by": {"p_value": "not significant at alpha given the chosen "
+                                              "effects (Bonferroni over all tests)",
+                                   "fraction": "explains less than min_fraction of what the "
+                                               "chosen effects leave",
+                                   "outranked": "passes, but a stronger candidate failed "
+                                                "first and ended the selection"},
                    "decimate": DECIMATE, "smooth_window": SMOOTH_WINDOW},
     }

@@ -200,10 +200,129 @@ def _grid_starts(effect: str) -> list[dict[str, float]]:
     return [{}]
 
 
+@dataclass
+class HeldOut:
+    """Weighted residuals of one model on the held-out part (decimated samples x 6 channels)."""
+
+    residual: np.ndarray  # in units of the training part's noise levels, mean removed
+    noise: np.ndarray  # per channel, the share of sensor noise in those units
+
+    @property
+    def per_channel(self) -> np.ndarray:
+        """RMS beyond what sensor noise explains, per channel (floored at 0)."""
+        var = np.mean(self.residual ** 2, axis=0)
+        return np.sqrt(np.maximum(var - self.noise ** 2, 0.0))
+
+    @property
+    def error(self) -> float:
+        """The held-out error of the module doc: the channels' excess variances averaged."""
+        return float(np.sqrt(np.mean(self.per_channel ** 2)))
+
+    @property
+    def total(self) -> float:
+        """RMS of the residuals, sensor noise included."""
+        return float(np.sqrt(np.mean(self.residual ** 2)))
+
+
+@dataclass
+class Improvement:
+    """What :func:`fit_model` found: the fitted model and its held-out error before and after.
+
+    :meth:`to_dict` is the JSON-ready form (``mrm-cosim improve --json``); the report draws the
+    held-out residuals kept here, so nothing is fitted or evaluated again.
+    """
+
+    effects: list[str]
+    parameters: dict[str, float]  # fitted and fixed (start) values
+    arm: ArmParams  # the improved model
+    model_effects: Effects
+    before: HeldOut  # the model given to fit_model, on the held-out part
+    after: HeldOut  # the improved model, same samples and weights
+    held_out_time: np.ndarray  # time of the held-out decimated samples (s)
+    train_error_before: float
+    train_error_after: float
+    train_samples: int
+    test_samples: int
+    train_fraction: float
+
+    @property
+    def error_before(self) -> float:
+        return self.before.error
+
+    @property
+    def error_after(self) -> float:
+        return self.after.error
+
+    @property
+    def reduction(self) -> float:
+        """Fraction of the held-out error that the added effects removed (< 0: it grew)."""
+        b = self.error_before
+        return 1.0 - self.error_after / b if b > 0 else 0.0
+
+    def to_dict(self) -> dict:
+        """JSON-ready result (the keys of :func:`improve`)."""
+        from mrm_cosim.diagnosis.residuals import CHANNELS
+
+        ref = Effects()
+        return {
+            "effects": list(self.effects),
+            "parameters": dict(self.parameters),
+            "error_before": self.error_before,
+            "error_after": self.error_after,
+            "reduction": self.reduction,
+            "total_before": self.before.total,
+            "total_after": self.after.total,
+            "per_channel_before": dict(zip(CHANNELS, self.before.per_channel.tolist(),
+                                           strict=True)),
+            "per_channel_after": dict(zip(CHANNELS, self.after.per_channel.tolist(),
+                                          strict=True)),
+            "train_error_before": self.train_error_before,
+            "train_error_after": self.train_error_after,
+            "split": {"train_samples": self.train_samples, "test_samples": self.test_samples,
+                      "train_fraction": self.train_fraction},
+            "error_definition": "held-out RMS of the equation-error residuals (link, motor, "
+                                "current rows; each in units of its noise level; motor rows "
+                                "filtered consistently with the acceleration estimate and with "
+                                "the friction's sign unknown within SPEED_BAND of zero speed) "
+                                "beyond the part that sensor noise explains",
+            "model": {"arm": {"m_p": self.arm.m_p},
+                      "effects": {f.name: getattr(self.model_effects, f.name)
+                                  for f in fields(Effects)
+                                  if getattr(self.model_effects, f.name) != getattr(ref, f.name)}},
+        }
+
+
 def fit_effects(data: dict[str, np.ndarray], effects_to_add: list[str],
                 arm: ArmParams | None = None, effects: Effects | None = None,
                 train_fraction: float = TRAIN_FRACTION, max_nfev: int = 60) -> dict:
-    """Fit ``effects_to_add`` on the training part; returns the JSON-ready result."""
+    """:func:`fit_model` as a dict: its :meth:`~Improvement.to_dict` and the improved model
+    under ``_arm`` and ``_effects``."""
+    res = fit_model(data, effects_to_add, arm, effects, train_fraction, max_nfev)
+    return res.to_dict() | {"_arm": res.arm, "_effects": res.model_effects}
+
+
+def fit_model(data: dict[str, np.ndarray], effects_to_add: list[str],
+              arm: ArmParams | None = None, effects: Effects | None = None,
+              train_fraction: float = TRAIN_FRACTION, max_nfev: int = 60) -> Improvement:
+    """Fit ``effects_to_add`` on the first ``train_fraction`` of ``data``, score the rest.
+
+    Parameters
+    ----------
+    data
+        Measurement columns (``load_measurements``).
+    effects_to_add
+        Effect names (``params.EFFECT_NAMES``).
+    arm, effects
+        The model to improve (default: the reference arm, no effects).
+    train_fraction
+        Share of the file used for the fit; the error is reported on the rest.
+    max_nfev
+        Residual evaluations of the final least-squares run.
+
+    Returns
+    -------
+    Improvement
+    """
     for e in effects_to_add:
         if e not in EFFECT_NAMES:
             raise ParameterError(f"unknown effect {e!r}; known: {', '.join(EFFECT_NAMES)}")
@@ -264,40 +383,25 @@ def fit_effects(data: dict[str, np.ndarray], effects_to_add: list[str],
                              diff_step=1e-4)
     new_arm, new_eff = _apply(cur_arm, cur_eff, params, best.x)
     new_arm, new_eff = new_arm.validate(), new_eff.validate()
-    before, after = test.error(arm, effects), test.error(new_arm, new_eff)
     fitted = {p.name: (new_arm.m_p if p.name == "m_p" else getattr(new_eff, p.name))
               for p in params}
     fixed = {k: v for k, v in start.items() if k not in fitted}
-    return {
-        "effects": list(effects_to_add),
-        "parameters": {**fixed, **fitted},
-        "error_before": before,
-        "error_after": after,
-        "reduction": 1.0 - after / before if before > 0 else 0.0,
-        "total_before": test.total(arm, effects),
-        "total_after": test.total(new_arm, new_eff),
-        "train_error_before": train.error(arm, effects),
-        "train_error_after": train.error(new_arm, new_eff),
-        "split": {"train_samples": cut, "test_samples": n - cut,
-                  "train_fraction": train_fraction},
-        "error_definition": "held-out RMS of the equation-error residuals (link, motor, "
-                            "current rows; each in units of its noise level; motor rows "
-                            "filtered consistently with the acceleration estimate and with the "
-                            "friction's sign unknown within SPEED_BAND of zero speed) beyond "
-                            "the part that sensor noise explains",
-        "model": {"arm": {"m_p": new_arm.m_p},
-                  "effects": {f.name: getattr(new_eff, f.name) for f in fields(Effects)
-                              if getattr(new_eff, f.name) != getattr(Effects(), f.name)}},
-        "_arm": new_arm,
-        "_effects": new_eff,
-    }
+    noise = test.noise / test.scale
+    return Improvement(
+        effects=list(effects_to_add), parameters={**fixed, **fitted}, arm=new_arm,
+        model_effects=new_eff,
+        before=HeldOut(test.vector(arm, effects).reshape(-1, 6), noise),
+        after=HeldOut(test.vector(new_arm, new_eff).reshape(-1, 6), noise),
+        held_out_time=test.sig.t[test.idx].copy(),
+        train_error_before=train.error(arm, effects),
+        train_error_after=train.error(new_arm, new_eff),
+        train_samples=cut, test_samples=n - cut, train_fraction=train_fraction)
 
 
 def improve(data: dict[str, np.ndarray], effects_to_add: list[str],
             arm: ArmParams | None = None, effects: Effects | None = None) -> dict:
-    """Public API: :func:`fit_effects` without the private model objects."""
-    res = fit_effects(data, effects_to_add, arm, effects)
-    return {k: v for k, v in res.items() if not k.startswith("_")}
+    """Public API: :func:`fit_model`'s JSON-ready result (:meth:`Improvement.to_dict`)."""
+    return fit_model(data, effects_to_add, arm, effects).to_dict()
 
 
 def save_model(path: str | Path, arm: ArmParams, effects: Effects) -> Path:
