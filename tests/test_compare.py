@@ -1,4 +1,5 @@
-"""compare(): window fit, residual statistics, failure windows and regimes; write_report().
+"""compare(): window fit, residual statistics, failure windows and regimes (the full report:
+test_report.py).
 
 Figures measured on 20 s synthetic runs (seeds 1-8, nominal): fit of theta_meas/q_meas
 99.7-99.97 %, no regime flagged in 8 of 8 seeds (largest RMS ratio 1.37), 0-7 failure windows.
@@ -11,7 +12,6 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
 from mrm_cosim.diagnosis.compare import compare
@@ -104,21 +104,16 @@ def test_nominal_drift_and_periodicity_not_flagged(nominal_result):
         assert len(reg["drift"]["channels"][f"motor_{j}"]["block_mean"]) == 10
 
 
-def test_write_report(tmp_path, nominal):
-    from mrm_cosim.diagnosis.improve import fit_effects
+def test_compare_only_report_says_what_it_lacks(tmp_path, nominal):
+    """A compare report (no diagnosis, no improvement) says so, and draws no improvement."""
+    from mrm_cosim.diagnosis.compare import analyse
     from mrm_cosim.diagnosis.report import write_report
+    from mrm_cosim.diagnosis.verdict import Findings
 
-    data = synthesize(["payload"], seed=0, duration=10)
-    imp = fit_effects(data, ["payload"])
-    paths = write_report(data, tmp_path / "rep", improvement=imp)
-    names = {p.name for p in paths}
-    assert "index.html" in names and "improvement.png" in names
-    assert {"fit_windows.png", "residual_vs_velocity.png", "residual_vs_motor_angle.png",
-            "residual_vs_position.png", "residual_vs_time.png", "torque_torsion.png"} <= names
-    for p in paths:
-        assert p.exists() and p.stat().st_size > 1000
-    index = (tmp_path / "rep" / "index.html").read_text()
-    for p in paths:
-        if p.suffix == ".png":
-            assert p.name in index
-    assert np.all([p.parent == tmp_path / "rep" for p in paths])
+    f = Findings(source="nominal", fingerprint="-", analysis=analyse(nominal))
+    page = write_report(f, tmp_path / "rep", nominal).read_text()
+    assert "No diagnosis in this report" in page
+    assert "id='improvement'" not in page
+    assert page.count("<img ") == 8
+    assert sorted(p.name for p in (tmp_path / "rep").iterdir()) == ["findings.json",
+                                                                    "index.html"]
