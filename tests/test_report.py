@@ -62,7 +62,7 @@ def test_verdict_names_channels_effect_runners_up_and_improvement(hidden):
     assert v.fails
     # the torque constant scales the motor torque: the motor rows fail, the link rows do not
     assert "motor_1" in v.where and "motor_2" in v.where and "link_1" not in v.where
-    assert v.missing.startswith("torque_constant (is missing)")
+    assert v.missing.startswith("torque_constant explains")
     assert "not significant" in v.runners_up or "below" in v.runners_up
     red = f.improvement.reduction
     assert red > 0.7

@@ -223,10 +223,12 @@ def _missing(diag: dict, fails: bool) -> tuple[str, str | None, list[str]]:
                            f"parameters " + ", ".join(f"{n} = {v:.3g}" for n, v in
                                                       k.get("parameters", {}).items()))
         total = diag["fit"]["explained_by_missing_effects"]
-        names = _and([c["effect"] for c in chosen])
-        missing = (f"{names} ({'is' if len(chosen) == 1 else 'are'} missing): {_and(parts)}"
-                   + (f"; together {_pct(total)}" if len(chosen) > 1 else "")
-                   + f"; p after Bonferroni over {n_tests} tests, alpha {alpha:g}")
+        test = f"p after Bonferroni over {n_tests} tests, alpha {alpha:g}"
+        if len(chosen) == 1:
+            missing = f"{parts[0]}; {test}"
+        else:
+            missing = (f"{_and([c['effect'] for c in chosen])}: {_and(parts)}; together "
+                       f"{_pct(total)} of what the model leaves; {test}")
     elif fails:
         best = others[0] if others else None
         missing = ("no effect of the vocabulary explains the failure"
@@ -245,8 +247,9 @@ def _missing(diag: dict, fails: bool) -> tuple[str, str | None, list[str]]:
             names = _and(g["given"])
             why = {"p_value": "not significant", "fraction": f"below {_pct(min_frac)}",
                    "outranked": "passes, but the selection stopped before it"}[g["rejected_by"]]
+            verb = "leaves" if len(g["given"]) == 1 else "leave"
             ru.append(f"{c['effect']} ({alone}, {_pct(g['explained_fraction'])} of what "
-                      f"{names} leaves{'' if g['rejected_by'] == 'outranked' else ': ' + why})")
+                      f"{names} {verb}{'' if g['rejected_by'] == 'outranked' else ': ' + why})")
         else:
             why = ("not significant" if (c.get("p_value") or 1.0) >= alpha
                    else f"below {_pct(min_frac)}")
@@ -255,7 +258,8 @@ def _missing(diag: dict, fails: bool) -> tuple[str, str | None, list[str]]:
     runners = "; ".join(ru) if ru else None
     if chosen and others:
         details.append(f"runners-up explain part of the same residual alone, little once "
-                       f"{_and([c['effect'] for c in chosen])} is in the model")
+                       f"{_and([c['effect'] for c in chosen])} "
+                       f"{'is' if len(chosen) == 1 else 'are'} in the model")
     return missing, runners, details
 
 
