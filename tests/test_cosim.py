@@ -332,3 +332,23 @@ def test_compiled_and_python_engines_identical(fmus, tmp_path):
 def test_unknown_engine_refused(smoke):
     with pytest.raises(ScenarioError, match="engine 'fast' is not one of"):
         Master(smoke, engine="fast")
+
+
+def test_plant_takes_a_model_file(fmus, tmp_path):
+    """``model = FILE`` gives the plant a model file's values (what ``improve --save-model``
+    writes); the component's own parameters win; a bad file is a scenario problem."""
+    from mrm_cosim.diagnosis.improve import save_model
+    from mrm_cosim.params import ArmParams, Effects
+
+    save_model(tmp_path / "arm.toml", ArmParams(m_p=0.25, f_c=0.02), Effects(hyst_tau_1=0.3))
+    data = tomllib.loads((SCEN / "smoke.toml").read_text())
+    data["components"]["plant"]["model"] = "arm.toml"
+    data["components"]["plant"]["parameters"]["f_c"] = 0.03
+    sc = load_scenario(_write_toml(tmp_path, data), fmu_dir=fmus)
+    got = sc.components["plant"].parameters
+    assert got["m_p"] == 0.25 and got["hyst_tau_1"] == 0.3 and got["f_c"] == 0.03
+    assert got["h_s"] == 1e-3 and "k_f0" not in got  # only what differs from the reference
+    (tmp_path / "bad.toml").write_text("[arm]\nm_p = -1.0\n")
+    data["components"]["plant"]["model"] = "bad.toml"
+    with pytest.raises(ScenarioError, match=r"components.plant.model: .*bad.toml.*m_p"):
+        load_scenario(_write_toml(tmp_path, data, "b.toml"), fmu_dir=fmus)

@@ -20,7 +20,8 @@ algorithm and what to record. Example (``scenarios/smoke.toml`` is a complete on
     [components.plant]
     fmu = "../build/fmus/MRMPlant.fmu"   # relative to this file
     every = 1                   # steps every n-th communication point (step n * step)
-    parameters = { seed = 1, h_s = 1e-3 }
+    model = "my_arm.toml"       # optional: a model file's values (relative to this file)
+    parameters = { seed = 1, h_s = 1e-3 }   # these win over the model file's
 
     [components.estimator_1]
     fmu = "../build/fmus/RarkfEstimator.fmu"
@@ -170,6 +171,32 @@ def _number(x: Any) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool)
 
 
+def _model_parameters(model: Any, base: Path, what: str, problems: list[str]
+                      ) -> dict[str, float]:
+    """The entries of a model file (``improve --save-model``, README tutorial) that differ
+    from the reference arm, as plant parameters; the component's own ``parameters`` win."""
+    if not isinstance(model, str) or not model:
+        problems.append(f"{what} = {model!r} must be the path of a model file (TOML)")
+        return {}
+    from dataclasses import fields
+
+    from mrm_cosim.diagnosis.improve import load_model
+    from mrm_cosim.params import ArmParams, Effects, ParameterError
+
+    path = Path(model) if Path(model).is_absolute() else base / model
+    try:
+        arm, eff = load_model(path)
+    except ParameterError as exc:
+        problems.append(f"{what}: {exc}")
+        return {}
+    out: dict[str, float] = {}
+    for obj, ref in ((arm, ArmParams()), (eff, Effects())):
+        for f in fields(obj):
+            if getattr(obj, f.name) != getattr(ref, f.name):
+                out[f.name] = getattr(obj, f.name)
+    return out
+
+
 def parse_scenario(data: dict[str, Any], source: str, base: Path, *,
                    fmu_dir: Path | None = None) -> tuple[Scenario, list[str], list[Path]]:
     """Scenario from parsed TOML; returns it (possibly incomplete), the problems found and the
@@ -226,8 +253,9 @@ def parse_scenario(data: dict[str, Any], source: str, base: Path, *,
             continue
         if "." in name:
             problems.append(f"instance name {name!r} must not contain '.'")
-        for k in sorted(set(c) - {"fmu", "parameters", "every"}):
-            problems.append(f"unknown key components.{name}.{k} (known: every, fmu, parameters)")
+        for k in sorted(set(c) - {"fmu", "parameters", "every", "model"}):
+            problems.append(f"unknown key components.{name}.{k} (known: every, fmu, model, "
+                            "parameters)")
         fmu = c.get("fmu")
         if not isinstance(fmu, str) or not fmu:
             problems.append(f"components.{name}.fmu (path of the FMU) is missing")
@@ -251,6 +279,9 @@ def parse_scenario(data: dict[str, Any], source: str, base: Path, *,
             if not (_number(v) or isinstance(v, bool)) or (_number(v) and not math.isfinite(v)):
                 problems.append(f"components.{name}.parameters.{k} = {v!r} is not a finite "
                                 "number or boolean")
+        if "model" in c:
+            params = {**_model_parameters(c["model"], base, f"components.{name}.model",
+                                          problems), **params}
         every = c.get("every", 1)
         if not isinstance(every, int) or isinstance(every, bool) or every < 1:
             problems.append(f"components.{name}.every = {every!r} must be an integer >= 1")
