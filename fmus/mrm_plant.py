@@ -4,54 +4,42 @@ A thin adapter over :class:`mrm_cosim.plant.stepper.PlantStepper`: the ports are
 ``mrm_cosim.ports``, the parameters every field of ``ArmParams`` and ``Effects`` plus the initial
 state. One ``do_step`` of ``h`` advances ``round(h / h_s)`` sample periods with ``tau_cmd`` held.
 Outputs at a communication point are the encoders of the state there, the current measured during
-the last sample, and the true signals.
+the last sample, and the true signals. Errors: ``mrm_cosim.fmi.slave`` and ``docs/fmu_errors.md``.
 """
 
-from pythonfmu import Fmi2Slave
+# Modules, not classes, are imported: pythonfmu's binary leaks a list per class in this
+# file's namespace at every fmi2Instantiate (docs/fmu_errors.md, "Leak").
+from mrm_cosim.fmi import slave
+from mrm_cosim.plant import stepper
 
-from mrm_cosim.fmi.slave import declare, fast_set_real, report_error
-from mrm_cosim.plant.stepper import OUTPUT_NAMES, PlantStepper
 
-
-class MRMPlant(Fmi2Slave):
+class MRMPlant(slave.MrmSlave):
     author = "mrm-cosim"
     description = "2-DOF modular robot manipulator with harmonic-drive joints (MODEL.md)"
 
-    set_real = fast_set_real
-
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self._mrm_error = None
-        self._core = None
-        self._out = [0.0] * len(OUTPUT_NAMES)
-        getters = {name: (lambda i=i: float(self._out[i])) for i, name in enumerate(OUTPUT_NAMES)}
-        self._params = [p.name for p in PlantStepper.ports() if p.causality == "parameter"]
-        declare(self, PlantStepper.ports(), getters)
-        slot = {name: i for i, name in enumerate(OUTPUT_NAMES)}
+        names = stepper.OUTPUT_NAMES
+        self._out = [0.0] * len(names)
+        getters = {name: (lambda i=i: float(self._out[i])) for i, name in enumerate(names)}
+        self._params = [p.name for p in stepper.PlantStepper.ports() if p.causality == "parameter"]
+        slave.declare(self, stepper.PlantStepper.ports(), getters)
+        slot = {name: i for i, name in enumerate(names)}
         self._out_index = {vr: slot[v.name] for vr, v in self.vars.items() if v.name in slot}
 
-    def exit_initialization_mode(self):
-        try:
-            self._core = PlantStepper.from_values({n: getattr(self, n) for n in self._params})
-        except ValueError as exc:
-            report_error(self, str(exc))
-            return
+    def start(self):
+        self._core = stepper.PlantStepper.from_values({n: getattr(self, n) for n in self._params})
         self._out = self._core.out
         self._core.warm_up()
 
-    def get_real(self, vrs):
+    def read_real(self, vrs):
         # the outputs come from the core's array in one conversion; parameters via pythonfmu
         idx = self._out_index
         try:
             o = self._out.tolist() if self._core is not None else self._out
             return [o[idx[vr]] for vr in vrs]
         except KeyError:
-            return super().get_real(vrs)
+            return slave.MrmSlave.read_real(self, vrs)
 
-    def do_step(self, current_time, step_size):
-        if self._mrm_error is not None:
-            raise ValueError(self._mrm_error)
-        msg = self._core.advance(self.tau_cmd_1, self.tau_cmd_2, current_time, step_size)
-        if msg is not None:
-            raise RuntimeError(msg)
-        return True
+    def step(self, current_time, step_size):
+        return self._core.advance(self.tau_cmd_1, self.tau_cmd_2, current_time, step_size)

@@ -5,53 +5,36 @@ A thin adapter over :class:`mrm_cosim.estimator.EstimatorStepper`: inputs ``thet
 ``q_meas``, ``current``; outputs ``tau_hat``, ``tau_meas`` (eq. (13)), ``robust_mode``
 (Integer 0/1); parameters every field of ``EstimatorParams`` (Integer ``method``, default 4 =
 RARKF). One ``do_step(t, h)`` processes the inputs of time ``t`` once per sample period ``h_s``
-in ``h``. A bad parameter is logged with fmi2Error at the end of initialization and the first
-``do_step`` then fails (the pattern of ``fmus/mrm_plant.py``).
+in ``h``. Errors (a bad parameter, a non-finite input): ``mrm_cosim.fmi.slave`` and
+``docs/fmu_errors.md``.
 """
 
-from pythonfmu import Fmi2Slave
+# Modules, not classes, are imported: pythonfmu's binary leaks a list per class in this
+# file's namespace at every fmi2Instantiate (docs/fmu_errors.md, "Leak").
+from mrm_cosim.estimator import adapter
+from mrm_cosim.fmi import slave
 
-from mrm_cosim.estimator.adapter import EstimatorStepper
-from mrm_cosim.fmi.slave import declare, fast_get_real, fast_set_real, report_error
 
-
-class RarkfEstimator(Fmi2Slave):
+class RarkfEstimator(slave.MrmSlave):
     author = "mrm-cosim"
     description = "Per-joint torque estimator from dual encoders: RARKF and baselines (MODEL.md)"
 
-    get_real = fast_get_real
-    set_real = fast_set_real
-
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self._mrm_error = None
-        self._core = None
-        declare(self, EstimatorStepper.ports())
+        slave.declare(self, adapter.EstimatorStepper.ports())
 
-    def exit_initialization_mode(self):
-        try:
-            self._core = EstimatorStepper.from_values(self._values())
-        except ValueError as exc:
-            report_error(self, str(exc))
-            return
+    def start(self):
+        params = {p.name: getattr(self, p.name)
+                  for p in adapter.EstimatorStepper.ports() if p.causality == "parameter"}
+        self._core = adapter.EstimatorStepper.from_values(params)
         self._core.write_outputs(
             self, self._core.initial_outputs(self.theta_meas, self.q_meas, self.current)
         )
 
-    def _values(self):
-        return {
-            p.name: getattr(self, p.name)
-            for p in EstimatorStepper.ports()
-            if p.causality == "parameter"
-        }
-
-    def do_step(self, current_time, step_size):
-        if self._mrm_error is not None:
-            raise ValueError(self._mrm_error)
+    def step(self, current_time, step_size):
         msg = self._core.advance(
             self.theta_meas, self.q_meas, self.current, current_time, step_size
         )
-        if msg is not None:
-            raise RuntimeError(msg)
-        self._core.write_outputs(self)
-        return True
+        if msg is None:
+            self._core.write_outputs(self)
+        return msg

@@ -1,19 +1,27 @@
-"""Support for the thin pythonfmu adapters in ``fmus/``.
+"""Support for the thin pythonfmu adapters in ``fmus/``: :class:`MrmSlave` and :func:`declare`.
 
-Rules the adapters follow (each learned from a host):
+Rules the adapters follow (each learned from a host; ``docs/fmu_errors.md`` has the evidence):
 
 * outputs are declared ``initial="exact"`` so that fmpy's validation finds no missing
   ``ModelStructure/InitialUnknowns`` (pythonfmu issue 193);
 * all state lives in the instance (pythonfmu issue 228: instances share the module);
-* a bad parameter is found in ``exit_initialization_mode`` and logged with fmi2Error there; the
-  first ``do_step`` then raises, which pythonfmu turns into an error status for the host.
-  Raising in ``exit_initialization_mode`` itself makes libcosim abort its process, and returning
-  False from ``do_step`` (fmi2Discard) makes ``fmpy.simulate_fmu`` stop silently.
+* **no exception ever leaves a slave method.** pythonfmu 0.7's binary answers a Python exception
+  with fmi2Fatal and, in ``handle_py_exception``, drops one reference to the instance, its class
+  and its log queue without forgetting the pointers: the next failure, ``fmi2FreeInstance`` or
+  a garbage collection then frees live objects twice (the SIGSEGVs and "corrupted double-linked
+  list" of issue 11). The binary has no other way to return fmi2Error, so a failure is reported
+  as pythonfmu allows without an exception: a log line with status fmi2Error naming the problem,
+  and ``fmi2Discard`` (with ``fmi2Terminated`` true) from every later ``fmi2DoStep`` until
+  ``fmi2Reset`` (the *error state*). Outputs keep their last finite values.
 """
 
 from __future__ import annotations
 
+import ctypes
+import sys
+from abc import ABCMeta, abstractmethod
 from collections.abc import Callable, Iterable, Mapping
+from types import FunctionType
 
 from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
@@ -31,6 +39,7 @@ def declare(slave: Fmi2Slave, ports: Iterable[Port],
     getters = getters or {}
     slave._mrm_in = {}  # vr -> attribute of a Real input (fast_set_real)
     slave._mrm_out = {}  # vr -> attribute of a Real output kept as an attribute (fast_get_real)
+    slave._mrm_fixed = {}  # vr -> name, for what a host may not set after initialization
     for p in ports:
         kind = Integer if p.type == "Integer" else Real
         setattr(slave, p.name, int(p.start) if p.type == "Integer" else float(p.start))
@@ -48,10 +57,30 @@ def declare(slave: Fmi2Slave, ports: Iterable[Port],
             var = kind(p.name, causality=Fmi2Causality.parameter,
                        variability=Fmi2Variability.fixed, description=desc)
         slave.register_variable(var)
+        if p.causality != "input":
+            slave._mrm_fixed[var.value_reference] = f"{p.name} is {_ARTICLE[p.causality]}"
         if p.type == "Real" and p.causality == "input":
             slave._mrm_in[var.value_reference] = p.name
         elif p.type == "Real" and p.causality == "output" and p.name not in getters:
             slave._mrm_out[var.value_reference] = p.name
+
+
+_ARTICLE = {"output": "an output", "parameter": "a fixed parameter"}
+
+
+def one_line(msg: object) -> str:
+    """``msg`` as one line of UTF-8 text: hosts print FMU messages line by line, and pythonfmu's
+    binary crashes on a message it cannot encode."""
+    text = " ".join(str(msg).split())
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
+def _describe(exc: BaseException) -> str:
+    """The message of ``exc``; an unexpected exception type is named (a ZeroDivisionError's
+    text alone, "division by zero", says nothing about where)."""
+    if isinstance(exc, ValueError) and str(exc):
+        return str(exc)
+    return f"{type(exc).__name__}: {exc}"
 
 
 # pythonfmu's own get_real/set_real look each variable up, type-check it and call a lambda;
@@ -77,7 +106,157 @@ def fast_set_real(self: Fmi2Slave, vrs: list[int], values: list[float]) -> None:
             setattr(self, name, v)
 
 
-def report_error(slave: Fmi2Slave, message: str) -> None:
-    """Log ``message`` with fmi2Error; the adapter raises it at its next ``do_step``."""
-    slave._mrm_error = message  # noqa: SLF001 - instance state, read by the adapter
-    slave.log(message, Fmi2Status.error)
+class _DefinedOnce(ABCMeta):
+    """Metaclass that makes a second execution of a class statement return the first class.
+
+    pythonfmu's binary (``findClass``) executes the FMU's script again for every instance,
+    takes the class from the module imported the first time, and leaks a reference to each class
+    the new execution defined: one class per ``fmi2Instantiate``, 13 KB, measured over 300
+    instantiate/free cycles. When the module already holds a class of this name built from
+    the same code, that class is returned and the new namespace is freed.
+
+    The leaked classes had hidden a second bug: ``findClass`` also releases a reference to the
+    module's ``__dict__`` it never took (``Py_DECREF`` of ``PyModule_GetDict``'s borrowed
+    result), once per instance, which the leaked methods' ``__globals__`` used to outweigh.
+    Without them the dict is freed under the module after some twenty instances (SIGSEGV), so
+    the reference is given back here, once per re-execution.
+    """
+
+    def __new__(mcls, name, bases, ns, **kwargs):
+        same_code = tuple((k, v.__code__) for k, v in ns.items() if isinstance(v, FunctionType))
+        module = sys.modules.get(ns.get("__module__", ""))
+        old = getattr(module, name, None)
+        if (isinstance(old, type) and old.__qualname__ == ns.get("__qualname__")
+                and old.__dict__.get("_mrm_code") == same_code):
+            ctypes.pythonapi.Py_IncRef(ctypes.py_object(module.__dict__))
+            cell = ns.get("__classcell__")  # what zero-argument super() in the body refers to
+            if cell is not None:
+                cell.cell_contents = old
+            return old
+        ns["_mrm_code"] = same_code
+        return super().__new__(mcls, name, bases, ns, **kwargs)
+
+
+class MrmSlave(Fmi2Slave, metaclass=_DefinedOnce):
+    """Base of the project's FMUs: every FMI entry point catches everything (see module doc).
+
+    A subclass declares its ports in ``__init__`` (:func:`declare`) and implements
+    :meth:`start` (build the core from the parameters, at the end of initialization) and
+    :meth:`step` (one communication step; returns an error message or None). Both may raise:
+    the message of the exception is logged and the instance enters the error state.
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        # pythonfmu's binary puts the resources folder in front of sys.path at every
+        # fmi2Instantiate: keep one entry (a long-running host would grow sys.path without end)
+        res = kwargs.get("resources")
+        while res and sys.path.count(res) > 1:
+            sys.path.remove(res)
+        self._mrm_error: str | None = None  # the error state's message
+        self._mrm_initialized = False  # parameters are fixed after exitInitializationMode
+        self._core = None
+
+    @abstractmethod
+    def start(self) -> None:
+        """Build the numerical core from the parameter attributes."""
+
+    @abstractmethod
+    def step(self, current_time: float, step_size: float) -> str | None:
+        """Advance the core by one communication step; an error message or None."""
+
+    def fail(self, message: str) -> None:
+        """Log ``message`` with fmi2Error and enter the error state (kept until fmi2Reset,
+        which makes a new instance)."""
+        if self._mrm_error is None:
+            self._mrm_error = one_line(message)
+        self.log(one_line(message), Fmi2Status.error)
+
+    # --- the FMI entry points: none of them lets an exception out ---------------------------
+    def exit_initialization_mode(self):
+        self._mrm_initialized = True
+        try:
+            self.start()
+        except Exception as exc:  # noqa: BLE001 - see the module doc
+            self._core = None
+            self.fail(f"initialization failed: {_describe(exc)}")
+
+    def do_step(self, current_time, step_size):
+        if self._mrm_error is not None:
+            self.log(f"in the error state since: {self._mrm_error}", Fmi2Status.error)
+            return False
+        if self._core is None:
+            self.fail("fmi2DoStep before fmi2ExitInitializationMode")
+            return False
+        try:
+            msg = self.step(current_time, step_size)
+        except Exception as exc:  # noqa: BLE001
+            msg = f"step from t = {current_time:.6g} s failed: {_describe(exc)}"
+        if msg is None:
+            return True
+        self.fail(msg)
+        return False
+
+    def _refused(self, vrs: list[int]) -> list[str]:
+        """Why the host may not set these variables now (FMI 2.0, 4.2.4: after initialization
+        only inputs; outputs, computed by the FMU, not then either)."""
+        if not self._mrm_initialized:
+            return []
+        fixed = self._mrm_fixed
+        return [fixed[vr] for vr in vrs if vr in fixed]
+
+    def _set(self, setter: Callable, kind: str, vrs: list[int], values: list) -> None:
+        try:
+            refused = self._refused(vrs)
+            if refused:
+                self.fail(f"fmi2Set{kind} refused after initialization: {', '.join(refused)}")
+                return
+            setter(self, vrs, values)
+        except Exception as exc:  # noqa: BLE001 - an unknown reference, a wrong type
+            self.fail(f"fmi2Set{kind} failed: {_describe(exc)}")
+
+    def set_real(self, vrs, values):
+        self._set(fast_set_real, "Real", vrs, values)
+
+    def set_integer(self, vrs, values):
+        self._set(Fmi2Slave.set_integer, "Integer", vrs, values)
+
+    def set_boolean(self, vrs, values):
+        self._set(Fmi2Slave.set_boolean, "Boolean", vrs, values)
+
+    def set_string(self, vrs, values):
+        self._set(Fmi2Slave.set_string, "String", vrs, values)
+
+    def _get(self, getter: Callable, kind: str, vrs: list[int], missing: object) -> list:
+        try:
+            return getter(self, vrs)
+        except Exception as exc:  # noqa: BLE001
+            # pythonfmu reads exactly len(vrs) values back: answer each of them
+            self.log(one_line(f"fmi2Get{kind} failed: {_describe(exc)}"), Fmi2Status.error)
+            return [missing] * len(vrs)
+
+    def read_real(self, vrs: list[int]) -> list[float]:
+        """Real values by reference (the outputs by attribute); a subclass may serve its
+        outputs faster."""
+        return fast_get_real(self, vrs)
+
+    def get_real(self, vrs):
+        return self._get(type(self).read_real, "Real", vrs, float("nan"))
+
+    def get_integer(self, vrs):
+        return self._get(Fmi2Slave.get_integer, "Integer", vrs, 0)
+
+    def get_boolean(self, vrs):
+        return self._get(Fmi2Slave.get_boolean, "Boolean", vrs, False)
+
+    def get_string(self, vrs):
+        return self._get(Fmi2Slave.get_string, "String", vrs, "")
+
+    def setup_experiment(self, start_time, stop_time, tolerance):
+        pass
+
+    def enter_initialization_mode(self):
+        pass
+
+    def terminate(self):
+        pass
