@@ -63,6 +63,9 @@ def param(default: float, unit: str, desc: str, lo: float = -math.inf, hi: float
                                             "range": (lo, hi, lo_open, hi_open)})
 
 
+#: smallest link-side inertia a joint may move (kg.m2): a 10 g mass 1 cm from the axis
+MIN_LINK_INERTIA = 1e-6
+
 POS = dict(lo=0.0, lo_open=True)  # strictly positive
 NONNEG = dict(lo=0.0, lo_open=False)
 
@@ -121,6 +124,20 @@ class ArmParams:
         validate_fields(self)
         if self.lc1 > self.l1 * 10 or self.lc2 > self.l2 * 10:
             raise ParameterError("parameter lc1/lc2 is more than ten link lengths: check units")
+        # Each range above allows a zero or tiny mass; together they can leave a link without
+        # inertia, and the link dynamics divide by it (m1 = I1 = m2 = I2 = m_a2 = 1e-300 gave
+        # "division by zero"). Floor: the inertia each joint moves, at the worst elbow angle.
+        d = self.I2 + self.m2 * self.lc2**2 + self.m_p * self.l2**2
+        b = self.l1 * (self.m2 * self.lc2 + self.m_p * self.l2)
+        a = (self.I1 + self.m1 * self.lc1**2 + (self.m_a2 + self.m2 + self.m_p) * self.l1**2
+             + d)
+        j1 = (a * d - d * d - b * b) / d if d > 0 else 0.0
+        for joint, j, names in ((2, d, "m2, lc2, I2, m_p"),
+                                (1, j1, "m1, lc1, I1, m_a2, m2, lc2, I2, m_p")):
+            if not j >= MIN_LINK_INERTIA:
+                raise ParameterError(
+                    f"parameters {names} give joint {joint} a link inertia of {j:.3g} kg.m2,"
+                    f" below {MIN_LINK_INERTIA:g} kg.m2: a link needs mass")
         return self
 
     def replace(self, **changes: float) -> ArmParams:
