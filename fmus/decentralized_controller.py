@@ -9,24 +9,22 @@ master that steps this FMU before the plant (or Gauss-Seidel) gets no delay, a J
 step. Errors: ``mrm_cosim.fmi.slave`` and ``docs/fmu_errors.md``.
 """
 
-# Modules, not classes, are imported: pythonfmu's binary leaks a list per class in this
-# file's namespace at every fmi2Instantiate (docs/fmu_errors.md, "Leak").
-from mrm_cosim.controller import adapter
-from mrm_cosim.fmi import slave
+from mrm_cosim.controller.adapter import ControllerCore
+from mrm_cosim.fmi.slave import MrmSlave, declare
 
 
-class DecentralizedController(slave.MrmSlave):
+class DecentralizedController(MrmSlave):
     author = "mrm-cosim"
     description = "Decentralized robust joint controller with torque feedback (MODEL.md 7)"
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        slave.declare(self, adapter.ControllerCore.ports())
+        declare(self, ControllerCore.ports())
 
     def start(self):
-        self._core = adapter.ControllerCore.from_values(
+        self._core = ControllerCore.from_values(
             {p.name: getattr(self, p.name)
-             for p in adapter.ControllerCore.ports() if p.causality == "parameter"})
+             for p in ControllerCore.ports() if p.causality == "parameter"})
 
     def step(self, current_time, step_size):
         return self._core.advance(self, current_time, step_size)

@@ -9,24 +9,22 @@ in ``h``. Errors (a bad parameter, a non-finite input): ``mrm_cosim.fmi.slave`` 
 ``docs/fmu_errors.md``.
 """
 
-# Modules, not classes, are imported: pythonfmu's binary leaks a list per class in this
-# file's namespace at every fmi2Instantiate (docs/fmu_errors.md, "Leak").
-from mrm_cosim.estimator import adapter
-from mrm_cosim.fmi import slave
+from mrm_cosim.estimator.adapter import EstimatorStepper
+from mrm_cosim.fmi.slave import MrmSlave, declare
 
 
-class RarkfEstimator(slave.MrmSlave):
+class RarkfEstimator(MrmSlave):
     author = "mrm-cosim"
     description = "Per-joint torque estimator from dual encoders: RARKF and baselines (MODEL.md)"
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        slave.declare(self, adapter.EstimatorStepper.ports())
+        declare(self, EstimatorStepper.ports())
 
     def start(self):
         params = {p.name: getattr(self, p.name)
-                  for p in adapter.EstimatorStepper.ports() if p.causality == "parameter"}
-        self._core = adapter.EstimatorStepper.from_values(params)
+                  for p in EstimatorStepper.ports() if p.causality == "parameter"}
+        self._core = EstimatorStepper.from_values(params)
         self._core.write_outputs(
             self, self._core.initial_outputs(self.theta_meas, self.q_meas, self.current)
         )

@@ -5,24 +5,22 @@ Outputs ``q_d_i, q_d_dot_i, q_d_ddot_i`` (``TRAJECTORY_OUTPUTS``) at each commun
 parameters are the fields of ``TrajectoryParams``. Errors: ``mrm_cosim.fmi.slave``.
 """
 
-# Modules, not classes, are imported: pythonfmu's binary leaks a list per class in this
-# file's namespace at every fmi2Instantiate (docs/fmu_errors.md, "Leak").
-from mrm_cosim.controller import adapter
-from mrm_cosim.fmi import slave
+from mrm_cosim.controller.adapter import TrajectoryCore
+from mrm_cosim.fmi.slave import MrmSlave, declare
 
 
-class TrajectoryGenerator(slave.MrmSlave):
+class TrajectoryGenerator(MrmSlave):
     author = "mrm-cosim"
     description = "Desired joint trajectories: sums of sinusoids, smooth start"
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        slave.declare(self, adapter.TrajectoryCore.ports())
+        declare(self, TrajectoryCore.ports())
 
     def start(self):
-        self._core = adapter.TrajectoryCore.from_values(
+        self._core = TrajectoryCore.from_values(
             {p.name: getattr(self, p.name)
-             for p in adapter.TrajectoryCore.ports() if p.causality == "parameter"})
+             for p in TrajectoryCore.ports() if p.causality == "parameter"})
         self._core.write_outputs(self, 0.0)
 
     def step(self, current_time, step_size):
