@@ -27,6 +27,9 @@ test: setup  ## lint and the test suite (what CI runs); installs libtbb12 and ch
 	$(VENV)/bin/ruff check mrm_cosim fmus tests benchmarks
 	$(PY) -m pytest -q
 
+lint: setup  ## ruff over the code, tests and benchmarks
+	$(VENV)/bin/ruff check mrm_cosim fmus tests benchmarks
+
 bench: setup  ## speed and accuracy figures (not part of the tests; about an hour)
 	$(PY) benchmarks/plant_speed.py
 	$(PY) benchmarks/convergence.py

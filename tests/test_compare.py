@@ -17,6 +17,8 @@ import pytest
 from mrm_cosim.diagnosis.compare import compare
 from mrm_cosim.diagnosis.synth import synthesize
 
+pytestmark = pytest.mark.slow
+
 SIGNALS = ("theta_meas_1", "theta_meas_2", "q_meas_1", "q_meas_2")
 
 
