@@ -4,7 +4,8 @@
 FMUs import ``mrm_cosim`` at run time: the host needs a Python with this project installed.
 pythonfmu writes no units, so the model description is rewritten with a ``UnitDefinitions``
 section and a ``unit`` on every Real variable (taken from the ``[unit]`` that ``declare`` puts at
-the end of each description).
+the end of each description). With a C compiler present, each FMU gets a native-host shim as its
+Linux binary (:func:`add_native_shim`, ``mrm_cosim.fmi.native``, ``docs/native_hosts.md``).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import importlib.util
 import re
 import shutil
 import tempfile
+import warnings
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -72,7 +74,40 @@ def add_units(fmu: Path) -> None:
     tmp.replace(fmu)
 
 
-def build_fmu(script: str, out: Path) -> Path:
+def add_native_shim(fmu: Path) -> bool:
+    """Make ``binaries/linux64/<id>.so`` of ``fmu`` the native-host shim of
+    :mod:`mrm_cosim.fmi.native`, pythonfmu's binary renamed beside it as ``<id>_pythonfmu.so``.
+    Without a C compiler or a shared libpython the FMU keeps pythonfmu's binary, with a warning
+    (Python hosts run it as before; native hosts need a preload of libpython). Returns whether
+    the shim was added."""
+    from mrm_cosim.fmi import native
+
+    with zipfile.ZipFile(fmu) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    ident = ET.fromstring(members["modelDescription.xml"]).find("CoSimulation").get(
+        "modelIdentifier")
+    so, real = f"binaries/linux64/{ident}.so", f"{ident}_pythonfmu.so"
+    if so not in members:
+        return False
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            shim = native.compile_shim(real, Path(tmp) / f"{ident}.so")
+        except RuntimeError as exc:
+            warnings.warn(f"{fmu.name}: no native-host shim ({exc}); the FMU keeps pythonfmu's "
+                          "binary, which a host without Python loads only with libpython "
+                          "preloaded (docs/native_hosts.md)", stacklevel=2)
+            return False
+        members[f"binaries/linux64/{real}"] = members[so]
+        members[so] = shim.read_bytes()
+    tmp_fmu = fmu.with_suffix(".tmp")
+    with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    tmp_fmu.replace(fmu)
+    return True
+
+
+def build_fmu(script: str, out: Path, native_shim: bool = True) -> Path:
     from pythonfmu.builder import FmuBuilder
 
     src = fmus_dir() / script  # before the folder is made: nothing left behind on failure
@@ -82,10 +117,13 @@ def build_fmu(script: str, out: Path) -> Path:
         target = out / Path(path).name
         shutil.move(str(path), target)
     add_units(target)
+    if native_shim:
+        add_native_shim(target)
     return target
 
 
-def build_all(out: str | Path = "build/fmus") -> list[Path]:
-    """Build every FMU of :data:`FMU_SCRIPTS` into ``out``; returns their paths."""
+def build_all(out: str | Path = "build/fmus", native_shim: bool = True) -> list[Path]:
+    """Build every FMU of :data:`FMU_SCRIPTS` into ``out``; returns their paths. ``native_shim``
+    adds the native-host shim (:func:`add_native_shim`) when a C compiler is present."""
     out = Path(out)
-    return [build_fmu(script, out) for script in FMU_SCRIPTS]
+    return [build_fmu(script, out, native_shim) for script in FMU_SCRIPTS]

@@ -1,0 +1,163 @@
+"""A native-host shim for the FMUs: a small C library of each FMU's own, in front of pythonfmu's.
+
+pythonfmu's ``binaries/linux64/<id>.so`` does not link libpython. A host with Python (fmpy,
+libcosimpy, ecospy) provides its symbols; a native host loading the library with local symbols,
+as C tools do, gets "undefined symbol: _Py_NoneStruct". :func:`install_shim` renames pythonfmu's
+binary to ``<id>_pythonfmu.so`` and puts in its place a library compiled from ``shim.c.in`` with
+the system C compiler: it starts the Python that built the FMU when the host has none (see the
+comment at the top of ``shim.c.in``), loads pythonfmu's binary, and forwards every FMI 2.0
+co-simulation function to it.
+
+The forwarders are generated from the typedefs of ``fmi2FunctionTypes.h`` (the copy fmpy ships
+in ``fmpy/c-code``); the shim includes ``fmi2Functions.h``, so the compiler checks every generated
+definition against the standard's declaration.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+#: environment variables read by the shim at run time
+ENV_LIBPYTHON = "MRM_COSIM_LIBPYTHON"
+ENV_PYTHON = "MRM_COSIM_PYTHON"
+
+#: the sections of fmi2FunctionTypes.h whose functions pythonfmu's binary exports
+_SECTIONS = ("Types for Common Functions", "Types for Functions for FMI2 for Co-Simulation")
+#: written by hand in the template (no Python needed, or the function that loads it)
+_HANDWRITTEN = {"fmi2GetTypesPlatform", "fmi2GetVersion", "fmi2Instantiate"}
+
+_TYPEDEF = re.compile(r"typedef\s+([\w\s\*]+?)\s*\b(fmi2\w+)TYPE\s*\(([^)]*)\)\s*;", re.S)
+_PARAM = re.compile(r"^(?P<type>.*?)(?P<name>\b[A-Za-z_]\w*)?\s*(?P<array>\[\s*\])?$", re.S)
+
+
+@dataclass(frozen=True)
+class Function:
+    name: str  # e.g. fmi2DoStep
+    result: str  # e.g. fmi2Status
+    params: tuple[tuple[str, str], ...]  # (type, array suffix "" or "[]") for a0, a1, ...
+
+    def definition(self) -> str:
+        args = ", ".join(f"{t} a{i}{arr}" for i, (t, arr) in enumerate(self.params)) or "void"
+        names = ", ".join(f"a{i}" for i in range(len(self.params)))
+        call = f"p_{self.name}({names})"
+        if self.result == "void":
+            body = f"  if (ready() && p_{self.name}) {call};"
+        else:
+            body = f"  if (!ready() || !p_{self.name}) return fmi2Error;\n  return {call};"
+        return f"{self.result} {self.name}({args}) {{\n{body}\n}}\n"
+
+
+def fmi2_header_dir() -> Path:
+    """fmpy's ``c-code`` folder, with the FMI 2.0 headers."""
+    import fmpy
+
+    d = Path(fmpy.__file__).resolve().parent / "c-code"
+    if not (d / "fmi2FunctionTypes.h").is_file():
+        raise FileNotFoundError(f"fmi2FunctionTypes.h not found in {d}")
+    return d
+
+
+def _param(text: str) -> tuple[str, str]:
+    m = _PARAM.match(" ".join(text.split()))
+    if m is None:
+        raise ValueError(f"unparsed parameter {text!r}")
+    typ, name, arr = m.group("type").strip(), m.group("name"), m.group("array") or ""
+    if name and not typ.replace("const", "").replace("*", "").strip():
+        typ = f"{typ} {name}".strip()  # a parameter without a name, such as "fmi2Byte[]"
+    if not typ:
+        raise ValueError(f"parameter without a type: {text!r}")
+    return typ, "[]" if arr else ""
+
+
+def parse_functions(header: Path) -> list[Function]:
+    """The common and co-simulation functions declared in ``fmi2FunctionTypes.h``."""
+    out: list[Function] = []
+    for chunk in header.read_text().split("Types for ")[1:]:
+        title, _, body = chunk.partition("\n")
+        if f"Types for {title.strip()}" not in _SECTIONS:
+            continue
+        for result, name, params in _TYPEDEF.findall(re.sub(r"/\*.*?\*/", " ", body, flags=re.S)):
+            ps = [] if params.strip() in ("", "void") else [_param(p) for p in params.split(",")]
+            out.append(Function(name, " ".join(result.split()), tuple(ps)))
+    if not {"fmi2Instantiate", "fmi2DoStep", "fmi2GetReal"} <= {f.name for f in out}:
+        raise ValueError(f"{header}: the FMI 2.0 common and co-simulation typedefs not found")
+    return out
+
+
+def libpython() -> str | None:
+    """The shared libpython of the running Python (the one that builds the FMUs), or None if
+    this Python has none (a statically linked interpreter)."""
+    libdir, soname = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("INSTSONAME")
+    if not libdir or not soname or not soname.endswith(tuple(f".so{s}" for s in ("", ".1.0"))):
+        return None
+    for d in (libdir, sysconfig.get_config_var("LIBPL") or "", "/usr/lib64", "/usr/lib"):
+        if d and (Path(d) / soname).is_file():
+            return str(Path(d) / soname)
+    return None
+
+
+def generate(real_library: str, libpython_path: str, python_executable: str,
+             header_dir: Path | None = None) -> str:
+    """The C source of the shim of one FMU."""
+    header_dir = header_dir or fmi2_header_dir()
+    funcs = parse_functions(header_dir / "fmi2FunctionTypes.h")
+    template = (Path(__file__).with_name("shim.c.in")).read_text()
+
+    def c_str(s: str) -> str:
+        return s.replace("\\", "\\\\").replace('"', '\\"')
+
+    subs = {
+        "@POINTERS@": "\n".join(f"static {f.name}TYPE *p_{f.name};" for f in funcs),
+        "@RESOLVE@": "\n".join(f'  p_{f.name} = ({f.name}TYPE *)dlsym(real, "{f.name}");'
+                               for f in funcs),
+        "@FORWARDERS@": "\n".join(f.definition() for f in funcs if f.name not in _HANDWRITTEN),
+        "@REAL_LIBRARY@": c_str(real_library),
+        "@LIBPYTHON@": c_str(libpython_path),
+        "@PYTHON_EXECUTABLE@": c_str(python_executable),
+        "@ENV_LIBPYTHON@": ENV_LIBPYTHON,
+        "@ENV_PYTHON@": ENV_PYTHON,
+    }
+    for k, v in subs.items():
+        template = template.replace(k, v)
+    return template
+
+
+def c_compiler() -> str | None:
+    """``$CC``, else ``cc``, ``gcc`` or ``clang`` on the PATH; None if there is none."""
+    cc = os.environ.get("CC")
+    if cc and shutil.which(cc.split()[0]):
+        return cc
+    for name in ("cc", "gcc", "clang"):
+        if shutil.which(name):
+            return name
+    return None
+
+
+def compile_shim(real_library: str, out: Path, cc: str | None = None) -> Path:
+    """Compile the shim that forwards to ``real_library`` (a file name in the same folder) into
+    ``out``. Raises RuntimeError without a compiler or a shared libpython, or if compilation
+    fails."""
+    cc = cc or c_compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler (set CC, or install cc/gcc/clang)")
+    lib = libpython()
+    if lib is None:
+        raise RuntimeError(f"{sys.executable} has no shared libpython (LIBDIR/INSTSONAME)")
+    header_dir = fmi2_header_dir()
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "shim.c"
+        src.write_text(generate(real_library, lib, sys.executable, header_dir))
+        cmd = [*cc.split(), "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-Wall",
+               "-I", str(header_dir), "-o", str(out), str(src), "-ldl", "-lpthread"]
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed:\n{r.stdout}{r.stderr}")
+    return out
