@@ -75,3 +75,34 @@ def test_native_host_loads_steps_and_exits_cleanly(ident, host, fmu_dir, tmp_pat
         want = float(ref[v.name][-1])
         assert math.isfinite(got[v.valueReference]), v.name
         assert got[v.valueReference] == pytest.approx(want, rel=1e-12, abs=1e-12), v.name
+
+
+def test_native_host_is_told_when_libpython_is_missing(host, fmu_dir, tmp_path):
+    """A wrong libpython path (MRM_COSIM_LIBPYTHON) fails fmi2Instantiate with a log naming it
+    and the variable, instead of an undefined symbol at dlopen."""
+    ident = "TrajectoryGenerator"
+    fmu = str(fmu_dir / f"{ident}.fmu")
+    md = fmpy.read_model_description(fmu)
+    d = Path(fmpy.extract(fmu, unzipdir=tmp_path / "fmu"))
+    env = _native_env() | {"MRM_COSIM_LIBPYTHON": "/nonexistent/libpython3.so"}
+    r = subprocess.run([str(host), str(d / "binaries" / "linux64" / f"{ident}.so"), md.guid,
+                        (d / "resources").as_uri(), "1", repr(H), "0"],
+                       capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 4, r.stdout + r.stderr  # instantiate failed
+    assert "cannot load libpython /nonexistent/libpython3.so" in r.stdout, r.stdout
+    assert "MRM_COSIM_LIBPYTHON" in r.stdout, r.stdout
+
+
+def test_without_a_c_compiler_the_build_keeps_pythonfmus_binary_and_says_so(monkeypatch,
+                                                                             tmp_path):
+    from mrm_cosim.fmi import native
+    from mrm_cosim.fmi.build import build_fmu
+
+    monkeypatch.setattr(native, "c_compiler", lambda: None)
+    with pytest.warns(UserWarning, match="no native-host shim .*no C compiler"):
+        fmu = build_fmu("trajectory_generator.py", tmp_path)
+    with zipfile.ZipFile(fmu) as z:
+        names = set(z.namelist())
+        binary = z.read("binaries/linux64/TrajectoryGenerator.so")
+    assert "binaries/linux64/TrajectoryGenerator_pythonfmu.so" not in names
+    assert b"_Py_NoneStruct" in binary  # pythonfmu's own, which needs libpython's symbols

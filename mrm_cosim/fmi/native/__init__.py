@@ -25,6 +25,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+_TEMPLATE = Path(__file__).with_name("shim.c.in")
+
 #: environment variables read by the shim at run time
 ENV_LIBPYTHON = "MRM_COSIM_LIBPYTHON"
 ENV_PYTHON = "MRM_COSIM_PYTHON"
@@ -109,7 +111,7 @@ def generate(real_library: str, libpython_path: str, python_executable: str,
     """The C source of the shim of one FMU."""
     header_dir = header_dir or fmi2_header_dir()
     funcs = parse_functions(header_dir / "fmi2FunctionTypes.h")
-    template = (Path(__file__).with_name("shim.c.in")).read_text()
+    template = _TEMPLATE.read_text()
 
     def c_str(s: str) -> str:
         return s.replace("\\", "\\\\").replace('"', '\\"')
@@ -151,7 +153,12 @@ def compile_shim(real_library: str, out: Path, cc: str | None = None) -> Path:
     lib = libpython()
     if lib is None:
         raise RuntimeError(f"{sys.executable} has no shared libpython (LIBDIR/INSTSONAME)")
-    header_dir = fmi2_header_dir()
+    try:
+        header_dir = fmi2_header_dir()
+    except (ImportError, FileNotFoundError) as exc:
+        raise RuntimeError(f"the FMI 2.0 headers are missing: {exc}") from exc
+    if not _TEMPLATE.is_file():
+        raise RuntimeError(f"the shim source {_TEMPLATE} is missing: reinstall mrm-cosim")
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "shim.c"
         src.write_text(generate(real_library, lib, sys.executable, header_dir))
