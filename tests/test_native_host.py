@@ -24,16 +24,20 @@ REPO = Path(__file__).resolve().parents[1]
 STEPS, H = 1000, 1e-3
 
 
-@pytest.fixture(scope="module")
-def host(tmp_path_factory) -> Path:
+def _compile(name: str, out: Path) -> Path:
     cc = c_compiler()
     assert cc, "no C compiler (cc, gcc or clang, or $CC): the native host cannot be built"
-    exe = tmp_path_factory.mktemp("native") / "host"
+    exe = out / name
     r = subprocess.run([*cc.split(), "-O1", "-Wall", "-I", str(fmi2_header_dir()), "-o", str(exe),
-                        str(REPO / "tests" / "native" / "host.c"), "-ldl"],
+                        str(REPO / "tests" / "native" / f"{name}.c"), "-ldl"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
     return exe
+
+
+@pytest.fixture(scope="module")
+def host(tmp_path_factory) -> Path:
+    return _compile("host", tmp_path_factory.mktemp("native"))
 
 
 def _native_env() -> dict[str, str]:
@@ -75,6 +79,22 @@ def test_native_host_loads_steps_and_exits_cleanly(ident, host, fmu_dir, tmp_pat
         want = float(ref[v.name][-1])
         assert math.isfinite(got[v.valueReference]), v.name
         assert got[v.valueReference] == pytest.approx(want, rel=1e-12, abs=1e-12), v.name
+
+
+def test_every_fmu_in_one_native_process(fmu_dir, tmp_path):
+    """The four FMUs in one native host, as a C master has them: the first starts Python, the
+    others find it; 500 steps each, then a clean exit."""
+    exe = _compile("multi_host", tmp_path)
+    args = []
+    for ident in FMU_SCRIPTS.values():
+        fmu = str(fmu_dir / f"{ident}.fmu")
+        d = Path(fmpy.extract(fmu, unzipdir=tmp_path / ident))
+        args += [str(d / "binaries" / "linux64" / f"{ident}.so"),
+                 fmpy.read_model_description(fmu).guid, (d / "resources").as_uri()]
+    r = subprocess.run([str(exe), "500", repr(H), *args], capture_output=True, text=True,
+                       timeout=600, env=_native_env())
+    assert r.returncode == 0, f"rc {r.returncode}\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+    assert r.stdout.splitlines()[-1] == "done", r.stdout[-3000:]
 
 
 def test_native_host_is_told_when_libpython_is_missing(host, fmu_dir, tmp_path):
