@@ -80,9 +80,7 @@ def test_archive_layout(ssp, smoke):
         names = set(z.namelist())
         root = ET.fromstring(z.read("SystemStructure.ssd"))
     assert "SystemStructure.ssd" in names
-    assert {f"resources/{m}.fmu" for m in ("MRMPlant", "RarkfEstimator",
-                                           "DecentralizedController",
-                                           "TrajectoryGenerator")} <= names
+    assert {f"resources/{name}.fmu" for name in smoke.components} <= names  # per instance
     comps = {c.get("name"): c for c in root.iter(f"{{{NS['ssd']}}}Component")}
     assert list(comps) == list(smoke.components)
     # every connected variable is a connector of its component
@@ -182,3 +180,40 @@ def test_jacobi_equals_ecos(ssp, smoke, ours, tmp_path):
     same_t = Master(smoke, algorithm="jacobi", stop_time=STOP, accumulate_time=True).run()
     worst = _compare(same_t, theirs)
     assert max(worst.values()) <= 1e-9, worst
+
+
+def test_fmpy_simulate_ssp_runs_the_exported_archive_alone(ssp, smoke, ours):
+    """fmpy's ``simulate_ssp`` ignores SSP parameter bindings; the archive's per-instance FMUs
+    start from the scenario's parameters, so the exported file alone runs the scenario.
+    fmpy steps Jacobi-style with t += h: equal to our master with the same time arithmetic
+    (``accumulate_time``, measured 0.0). With our default t0 + k h the trajectory differs by
+    about 2e-13 and the closed loop amplifies it, as with ecos (measured 7.6e-11 of range over
+    1 s, 2.3e-9 over 2 s). fmpy's row k is the value after the step from t_k, our row k + 1."""
+    from fmpy.ssp.simulation import simulate_ssp
+
+    r = simulate_ssp(str(ssp), stop_time=STOP, step_size=smoke.step)
+    same_t = Master(smoke, algorithm="jacobi", stop_time=STOP, accumulate_time=True).run()
+    for run, tol in ((same_t, 1e-12), (ours, 1e-8)):
+        for inst, var in smoke.record:
+            a = run[f"{inst}.{var}"][1:]
+            b = r[system_connector(inst, var)]
+            # fmpy loops while t < stop with t += h: rounding may add one step past the stop
+            assert len(b) in (len(a), len(a) + 1)
+            assert np.abs(a - b[:len(a)]).max() <= tol * np.ptp(a), (inst, var)
+
+
+def test_per_instance_fmus_carry_the_parameters_as_start_values(ssp, smoke):
+    import io
+
+    with zipfile.ZipFile(ssp) as z:
+        root = ET.fromstring(z.read("SystemStructure.ssd"))
+        sources = {c.get("name"): c.get("source")
+                   for c in root.iter(f"{{{NS['ssd']}}}Component")}
+        for name, comp in smoke.components.items():
+            assert sources[name] == f"resources/{name}.fmu"  # every smoke instance has some
+            with zipfile.ZipFile(io.BytesIO(z.read(sources[name]))) as fmu:
+                md = ET.fromstring(fmu.read("modelDescription.xml"))
+                assert json.loads(fmu.read("resources/start_values.json")) == comp.parameters
+            start = {sv.get("name"): sv[0].get("start") for sv in md.iter("ScalarVariable")}
+            for k, v in comp.parameters.items():
+                assert float(start[k]) == float(v), (name, k)

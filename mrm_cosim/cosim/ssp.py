@@ -60,6 +60,35 @@ def _num(v: float) -> str:
     return repr(float(v))
 
 
+def _with_start_values(fmu: Path, values: dict) -> bytes:
+    """The bytes of a copy of ``fmu`` whose start values are ``values`` (see export_ssp)."""
+    import io
+    import json
+
+    from mrm_cosim.fmi.slave import START_VALUES
+
+    with zipfile.ZipFile(fmu) as z:
+        members = {i: z.read(i.filename) for i in z.infolist()}
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as out:
+        for info, data in members.items():
+            if info.filename == "modelDescription.xml":
+                root = ET.fromstring(data)
+                for sv in root.iter("ScalarVariable"):
+                    if sv.get("name") in values and sv.get("causality") != "output":
+                        for t in sv:
+                            if t.tag in ("Real", "Integer", "Boolean"):
+                                v = values[sv.get("name")]
+                                t.set("start", str(int(v)) if t.tag == "Integer"
+                                      else str(bool(v)).lower() if t.tag == "Boolean"
+                                      else _num(v))
+                data = ET.tostring(root, encoding="utf-8", xml_declaration=True)
+            out.writestr(info, data)
+        out.writestr(f"resources/{START_VALUES}",
+                     json.dumps({k: v for k, v in values.items()}, allow_nan=False))
+    return buf.getvalue()
+
+
 def system_connector(instance: str, variable: str) -> str:
     """Name of the system-level output connector of a recorded ``instance.variable``."""
     return f"{instance}_{variable}"
@@ -148,23 +177,40 @@ def build_ssd(sc: Scenario, sources: dict[str, str], *, algorithm: str | None = 
 
 
 def export_ssp(sc: Scenario, path: str | Path, *, algorithm: str | None = None,
-               stop_time: float | None = None, system_outputs: bool = True) -> Path:
+               stop_time: float | None = None, system_outputs: bool = True,
+               per_instance: bool = True) -> Path:
     """Write ``sc`` as an SSP 1.0 archive at ``path`` (see the module doc and
-    :func:`build_ssd` for ``system_outputs``); returns the path."""
+    :func:`build_ssd` for ``system_outputs``); returns the path.
+
+    ``per_instance``: each instance of a project FMU that has parameters gets its own FMU,
+    whose start values are those parameters (the model description's ``start`` and
+    ``resources/start_values.json``, which the adapters read): tools that ignore SSP parameter
+    bindings (fmpy's ``simulate_ssp``, container builders) then still run the scenario. The
+    bindings are written as well."""
     path = Path(path)
     if stop_time is not None:
         problems = check_stop_time(sc.start_time, stop_time, sc.step)
         if problems:
             raise ScenarioError(sc.source, problems)
-    # one copy of each FMU file under resources/, names made unique if two differ
+    # one copy of each FMU file under resources/, names made unique if two differ; a project
+    # FMU with parameters gets a copy of its own that starts from them (resources/<instance>.fmu)
+    from mrm_cosim.cosim.scenario import _project_fmu_names
+
+    project = _project_fmu_names()
     sources: dict[str, str] = {}
     files: dict[Path, str] = {}
+    own: dict[str, tuple[Path, dict]] = {}  # archive name -> (FMU, start values)
     for name, c in sc.components.items():
         p = Path(c.fmu).resolve()
+        if per_instance and c.parameters and p.name in project:
+            arc = f"resources/{name}.fmu"
+            own[arc] = (p, c.parameters)
+            sources[name] = arc
+            continue
         if p not in files:
             arc = f"resources/{p.name}"
             n = 2
-            while arc in files.values():
+            while arc in files.values() or arc in own:
                 arc = f"resources/{p.stem}_{n}{p.suffix}"
                 n += 1
             files[p] = arc
@@ -178,6 +224,9 @@ def export_ssp(sc: Scenario, path: str | Path, *, algorithm: str | None = None,
             z.writestr("SystemStructure.ssd", ssd)
             for p, arc in files.items():
                 z.write(p, arc, compress_type=zipfile.ZIP_STORED)
+            for arc, (p, values) in own.items():
+                z.writestr(zipfile.ZipInfo(arc), _with_start_values(p, values),
+                           compress_type=zipfile.ZIP_STORED)
         tmp.replace(path)
     except BaseException:
         tmp.unlink(missing_ok=True)  # never a stray .part

@@ -37,12 +37,14 @@ def declare(slave: Fmi2Slave, ports: Iterable[Port],
     reading the attribute (the plant serves its outputs from one list updated per step).
     """
     getters = getters or {}
+    starts = instance_start_values(getattr(slave, "resources", None))
     slave._mrm_in = {}  # vr -> attribute of a Real input (fast_set_real)
     slave._mrm_out = {}  # vr -> attribute of a Real output kept as an attribute (fast_get_real)
     slave._mrm_fixed = {}  # vr -> name, for what a host may not set after initialization
     for p in ports:
         kind = Integer if p.type == "Integer" else Real
-        setattr(slave, p.name, int(p.start) if p.type == "Integer" else float(p.start))
+        start = starts.get(p.name, p.start) if p.causality != "output" else p.start
+        setattr(slave, p.name, int(start) if p.type == "Integer" else float(start))
         extra = {"getter": getters[p.name]} if p.name in getters else {}
         desc = f"{p.description} [{p.unit}]"
         if p.causality == "input":
@@ -63,6 +65,29 @@ def declare(slave: Fmi2Slave, ports: Iterable[Port],
             slave._mrm_in[var.value_reference] = p.name
         elif p.type == "Real" and p.causality == "output" and p.name not in getters:
             slave._mrm_out[var.value_reference] = p.name
+
+
+#: per-instance start values in an FMU's resources (``mrm_cosim.cosim.ssp``: an SSP carries one
+#: FMU per instance, so that hosts that ignore SSP parameter bindings still run the scenario)
+START_VALUES = "start_values.json"
+
+
+def instance_start_values(resources: str | None) -> dict[str, float]:
+    """The start values an FMU copy carries in ``resources/start_values.json`` (none: {})."""
+    if not resources:
+        return {}
+    import json
+    from pathlib import Path
+
+    f = Path(resources) / START_VALUES
+    if not f.is_file():
+        return {}
+    try:
+        values = json.loads(f.read_text())
+    except (OSError, ValueError):
+        return {}  # a broken file is the exporter's bug; the declared defaults hold
+    return {k: v for k, v in values.items() if isinstance(v, int | float)
+            and not isinstance(v, bool)} if isinstance(values, dict) else {}
 
 
 _ARTICLE = {"output": "an output", "parameter": "a fixed parameter"}
