@@ -293,6 +293,54 @@ def cmd_figures(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Run a scenario once per sample of the varied parameters, on dask.distributed."""
+    import re
+
+    from mrm_cosim.cosim import ScenarioError
+    from mrm_cosim.sweep import SpecError, SweepError, TextProgress, prepare_sweep
+
+    problems = []
+    if args.workers is not None and args.workers < 1:
+        problems.append(f"--workers {args.workers} must be >= 1")
+    if args.workers is not None and args.scheduler:
+        problems.append("--workers applies to the local cluster only, not with --scheduler")
+    if args.scheduler and not re.match(r"^(tcp|tls|inproc|ucx)://[^/\s]+$|^[\w.-]+:\d+$",
+                                       args.scheduler):
+        problems.append(f"--scheduler {args.scheduler!r} is not an address like "
+                        "tcp://HOST:8786")
+    if problems:
+        raise UserError("; ".join(problems))
+    try:
+        sw = prepare_sweep(args.scenario, args.vary, out=args.out, samples=args.samples,
+                           seed=args.seed, settle=args.settle, stop_time=args.stop_time,
+                           algorithm=args.algorithm, fmu_dir=args.fmu_dir,
+                           keep_runs=args.keep_runs)
+    except (ScenarioError, SpecError, SweepError) as exc:
+        raise UserError(str(exc)) from None
+    n = len(sw.values)
+    engine = args.scheduler or f"local cluster of {args.workers or 'all local'} worker processes"
+    print(f"{sw.scenario.name}: {n} samples ({sw.manifest['combinations']} combinations x "
+          f"{sw.manifest['samples']} draws, seed {args.seed}) on {engine} -> {args.out}",
+          flush=True)
+    show = args.progress if args.progress is not None else True
+    res = sw.run(scheduler=args.scheduler, workers=args.workers,
+                 progress=TextProgress(n) if show else None, plots=not args.no_plots)
+    print(f"{res.ran} samples run, {res.reused} reused from {args.out}, {res.failed} without "
+          f"a result -> {res.summary}" + (f", {len(res.plots)} plots" if res.plots else ""))
+    ok = [r for r in res.rows if r["status"] == "ok"]
+    if ok and sw.loops:
+        inside = sum(bool(r.get("inside_bound")) for r in ok)
+        track = sum(all((r.get(f"e_max_{lp.j}") or 0.0) <= 5e-4 for lp in sw.loops) for r in ok)
+        print(f"of {len(ok)} runs: {inside} with peak |r| inside the bound (51), {track} with "
+              "max |q - q_d| <= 5e-4 rad on every joint")
+    if res.interrupted:
+        print(f"mrm-cosim: interrupted; rerun the same command to resume from {args.out}",
+              file=sys.stderr)
+        return 130
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mrm-cosim", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -334,6 +382,35 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--build", action="store_true",
                    help="build the project's FMUs the scenario needs if they are missing")
     e.set_defaults(func=cmd_export_ssp)
+    sw = sub.add_parser("sweep", help="run a scenario over sampled parameters (Dask)")
+    sw.add_argument("scenario", help="scenario file (scenarios/*.toml)")
+    sw.add_argument("--vary", action="append", default=[], metavar="INST.PARAM=DIST",
+                    help="parameter(s) and distribution: uniform(a,b), normal(mu,sigma), "
+                         "randint(a,b), lhs(a,b), list(v,...), grid(a,b,n); '=*DIST' scales the "
+                         "scenario's value; 'a.p,b.q=DIST' gives both one value (repeat)")
+    sw.add_argument("--samples", type=int, default=None,
+                    help="random draws (default 16; each runs with every list/grid "
+                         "combination)")
+    sw.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
+    sw.add_argument("--out", required=True, help="output folder (rerun the same to resume)")
+    sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="existing Dask scheduler, e.g. tcp://HOST:8786 (default: a local "
+                         "cluster)")
+    sw.add_argument("--workers", type=int, default=None,
+                    help="worker processes of the local cluster (default: the local cores)")
+    sw.add_argument("--settle", type=float, default=None,
+                    help="start-up left out of the metrics, s (default min(2, half the run))")
+    sw.add_argument("--stop-time", type=float, default=None, help="stop time (s)")
+    sw.add_argument("--algorithm", choices=["jacobi", "gauss-seidel"], default=None,
+                    help="stepping order (default: the scenario's)")
+    sw.add_argument("--fmu-dir", default=None,
+                    help="folder with the project's FMUs (instead of the scenario's paths)")
+    sw.add_argument("--keep-runs", action="store_true",
+                    help="also write every sample's recorded run to OUT/runs/NNNNNN.csv")
+    sw.add_argument("--no-plots", action="store_true", help="write summary.csv only")
+    sw.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                    help="progress bar and ETA on stderr (default on)")
+    sw.set_defaults(func=cmd_sweep)
     fg = sub.add_parser("figures", help="the paper's Figs. 1-8 from a results.csv")
     fg.add_argument("results", help="results.csv written by mrm-cosim run (paper scenario)")
     fg.add_argument("--out", default="out/figures", help="output folder (default out/figures)")
