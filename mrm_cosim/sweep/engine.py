@@ -351,7 +351,7 @@ class Sweep:
     def run(self, *, client=None, scheduler: str | None = None, workers: int | None = None,
             progress: Callable[[int, int], None] | None = None,
             on_result: Callable[[int, dict], None] | None = None,
-            plots: bool = True) -> SweepResult:
+            plots: bool = True, on_workers: list[str] | None = None) -> SweepResult:
         """Run the samples that are not finished; write the rows, the summary and the plots.
 
         Parameters
@@ -368,6 +368,8 @@ class Sweep:
             Called as ``on_result(n_finished_this_session, row)`` after each sample finishes.
         plots
             Write the plots of :func:`mrm_cosim.sweep.plots.plot_sweep`.
+        on_workers
+            Run the samples only on these workers (addresses) of the cluster.
 
         Returns
         -------
@@ -392,7 +394,7 @@ class Sweep:
                 client, cluster = open_client(scheduler, workers)
             try:
                 ran, n_failed, interrupted = self._submit(client, todo, recs, n_failed,
-                                                          progress, on_result)
+                                                          progress, on_result, on_workers)
             finally:
                 if own:
                     client.close()
@@ -408,7 +410,7 @@ class Sweep:
         return SweepResult(self.out, [self._flat(recs[i]) for i in sorted(recs)], ran, reused,
                            interrupted, summary, pngs)
 
-    def _submit(self, client, todo, recs, n_failed, progress, on_result):
+    def _submit(self, client, todo, recs, n_failed, progress, on_result, on_workers):
         from distributed import as_completed
 
         sc = self.scenario
@@ -425,7 +427,8 @@ class Sweep:
             task = SampleTask(i, self.values[i], sc, fmus, self.settle, self.stop_time,
                               self.algorithm, self.keep_runs)
             f = client.submit(run_sample, task, blobs, key=f"mrm-sweep-{tag}-{i}-{os.getpid()}",
-                              pure=False)
+                              pure=False, workers=on_workers,
+                              allow_other_workers=False)
             futs[f] = i
         ran = 0
         interrupted = False

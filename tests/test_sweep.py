@@ -1,0 +1,274 @@
+"""Parameter sweeps (mrm_cosim.sweep, ``mrm-cosim sweep``): specifications, plan, metrics, and
+the Dask engine on a LocalCluster of two worker processes over the smoke scenario (0.5 s)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mrm_cosim.cli import main
+from mrm_cosim.cosim import Results, load_scenario
+from mrm_cosim.sweep import TIMING_COLUMNS, SpecError, SweepError, parse_specs, plan, prepare_sweep
+from mrm_cosim.sweep import metrics as M
+from mrm_cosim.sweep.engine import SampleTask, run_sample
+
+REPO = Path(__file__).resolve().parents[1]
+SMOKE = REPO / "scenarios" / "smoke.toml"
+T_STOP = 0.5  # s of the smoke loop per sample
+
+
+@pytest.fixture(scope="module")
+def smoke(fmu_dir):
+    return load_scenario(SMOKE, fmu_dir=fmu_dir)
+
+
+@pytest.fixture(scope="module")
+def client():
+    """A LocalCluster of 2 worker processes, one thread each, for the whole module."""
+    from mrm_cosim.sweep import open_client
+
+    c, cluster = open_client(workers=2)
+    yield c
+    c.close()
+    cluster.close()
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def _results(rows: list[dict[str, str]]) -> list[dict[str, str]]:
+    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+
+# ------------------------------------------------------------------ specifications and plan
+
+
+def test_bad_specs_are_reported_all_at_once(smoke):
+    bad = ["plant.k_f0=uniform(3000,2000)",   # empty range
+           "plnt.m_p=list(0)",                # unknown instance
+           "plant.k_f00=list(2500)",          # unknown parameter
+           "controller_1.k_r=list(0.1,-1)",   # outside [0, inf)
+           "plant.m_p=uniform(-0.5,1)",       # outside [0, inf)
+           "estimator_1.method=list(9)",      # not an allowed value
+           "controller_1.kind=uniform(0,1)",  # an Integer
+           "plant.q_1=list(0)",               # an output
+           "plant.k_f0=gauss(1,2)",           # unknown distribution
+           "nonsense"]
+    with pytest.raises(SpecError) as ei:
+        parse_specs(bad, smoke)
+    p = ei.value.problems
+    assert len(p) == len(bad)
+    for pat, text in zip(
+            ["empty range", "unknown instance 'plnt' \\(did you mean 'plant'\\?\\)",
+             "no parameter 'k_f00' \\(did you mean 'k_f0'\\?\\)",
+             r"k_r value -1 is outside its allowed range \[0, inf\)",
+             r"m_p value -0.5 is outside its allowed range \[0, inf\)",
+             r"method value 9 is outside its allowed range one of \{0, 1, 2, 3, 4, 5\}",
+             "is an Integer", "is an output, not a parameter", "unknown distribution 'gauss'",
+             "is not of the form"], p, strict=True):
+        assert __import__("re").search(pat, text), (pat, text)
+
+
+def test_relative_spec_checks_the_scaled_range(smoke):
+    with pytest.raises(SpecError, match=r"k_f0 value -2500 is outside"):
+        parse_specs(["plant.k_f0=*uniform(-1,1.3)"], smoke)
+    with pytest.raises(SpecError, match="varied by both"):
+        parse_specs(["plant.k_f0=list(2000)", "plant.k_f0,plant.c_f=list(1)"], smoke)
+
+
+def test_plan_is_seeded_per_index_and_factorial(smoke):
+    specs = parse_specs(["plant.k_f0=*uniform(0.7,1.3)", "plant.seed=randint(0,99)",
+                         "controller_1.kind,controller_2.kind=list(0,1)",
+                         "plant.m_p=grid(0,1,3)"], smoke)
+    a, b = plan(specs, 4, seed=7), plan(specs, 9, seed=7)
+    assert len(a) == 4 * 6 and len(b) == 9 * 6
+    assert a == b[:len(a)]                       # sample i does not depend on N
+    assert plan(specs, 4, seed=8) != a
+    for v in b:
+        assert 0.7 * 2500 <= v["plant.k_f0"] < 1.3 * 2500
+        assert v["controller_1.kind"] == v["controller_2.kind"] in (0, 1)
+        assert isinstance(v["plant.seed"], int) and 0 <= v["plant.seed"] <= 99
+    # one draw, six combinations: common random numbers, every combination once
+    first = b[:6]
+    assert len({v["plant.k_f0"] for v in first}) == 1
+    assert {(v["controller_1.kind"], v["plant.m_p"]) for v in first} == {
+        (k, m) for k in (0, 1) for m in (0.0, 0.5, 1.0)}
+
+
+def test_latin_hypercube_strata(smoke):
+    specs = parse_specs(["plant.k_f0=lhs(2000,3000)", "plant.c_f=lhs(0.2,0.3)"], smoke)
+    vals = plan(specs, 10, seed=3)
+    for col, lo, hi in (("plant.k_f0", 2000, 3000), ("plant.c_f", 0.2, 0.3)):
+        u = (np.array([v[col] for v in vals]) - lo) / (hi - lo)
+        assert sorted(np.floor(u * 10).astype(int)) == list(range(10))  # one per stratum
+    assert plan(specs, 10, seed=3) == vals
+
+
+# ------------------------------------------------------------------ metrics
+
+
+def test_metrics_of_a_known_run(smoke):
+    from mrm_cosim.controller import ControllerParams, ultimate_bound
+    from mrm_cosim.cosim.scenario import check_wiring
+
+    loops = M.find_loop(smoke, check_wiring(smoke))
+    assert [(lp.j, lp.controller, lp.estimator, lp.q_d) for lp in loops] == [
+        (1, "controller_1", "estimator_1", ("trajectory", "q_d_1")),
+        (2, "controller_2", "estimator_2", ("trajectory", "q_d_2"))]
+    t = np.arange(0, 1.0001, 1e-3)
+    late = t >= 0.5
+    cols = {}
+    for j in (1, 2):
+        cols[f"plant.q_{j}"] = np.sin(t) + np.where(late, 2e-4 * j, 0.1)  # big before settle
+        cols[f"trajectory.q_d_{j}"] = np.sin(t)
+        cols[f"plant.tau_f_{j}"] = np.zeros_like(t)
+        cols[f"estimator_{j}.tau_hat"] = np.where(np.arange(len(t)) % 2, 0.1, -0.1)
+        cols[f"controller_{j}.r"] = np.where(late, 0.01 * np.cos(t), 5.0)
+        cols[f"controller_{j}.tau_cmd"] = np.where(t < 0.1, 0.12, 0.0)  # tau_max = 0.12
+    res = Results(t, cols)
+    m = M.compute(res, smoke, loops, settle=0.5)
+    for j in (1, 2):
+        assert m[f"e_max_{j}"] == pytest.approx(2e-4 * j, rel=1e-9)
+        assert m[f"e_rms_{j}"] == pytest.approx(2e-4 * j, rel=1e-9)
+        assert m[f"tau_err_rms_{j}"] == pytest.approx(0.1, rel=1e-9)
+        assert m[f"r_peak_{j}"] == pytest.approx(0.01 * math.cos(0.5), rel=1e-9)
+        bound = ultimate_bound(ControllerParams(joint=j))
+        assert m[f"r_bound_{j}"] == pytest.approx(bound, rel=1e-12)
+        assert m[f"r_ratio_{j}"] == pytest.approx(m[f"r_peak_{j}"] / bound, rel=1e-12)
+        assert m[f"sat_time_{j}"] == pytest.approx(0.1, abs=1.5e-3)
+
+
+def test_a_drawn_value_outside_its_range_is_a_failed_row(smoke):
+    from mrm_cosim.sweep.engine import _sha256
+
+    fmus = {n: _sha256(c.fmu) for n, c in smoke.components.items()}
+    blobs = {s: (Path(c.fmu).name, Path(c.fmu).read_bytes())
+             for s, c in zip(fmus.values(), smoke.components.values(), strict=True)}
+    row = run_sample(SampleTask(3, {"plant.m_p": -0.1}, smoke, fmus, 0.25, T_STOP), blobs)
+    assert row["status"] == "failed" and row["index"] == 3
+    assert "plant: parameter m_p = -0.1 is outside its allowed range [0, inf)" in row["error"]
+    assert math.isnan(row["wall_time"])  # refused before any step
+
+
+# ------------------------------------------------------------------ command line
+
+
+def test_cli_refuses_bad_vary_before_any_worker(fmu_dir, tmp_path, capsys, monkeypatch):
+    import mrm_cosim.sweep.engine as eng
+
+    def no_cluster(*a, **k):
+        raise AssertionError("a cluster was started")
+
+    monkeypatch.setattr(eng, "open_client", no_cluster)
+    out = tmp_path / "sw"
+    rc = main(["sweep", str(SMOKE), "--fmu-dir", str(fmu_dir), "--out", str(out),
+               "--vary", "plant.k_f0=uniform(3000,2000)", "--vary", "plant.zz=list(1)",
+               "--vary", "plant.m_p=list(-1)", "--samples", "2"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.count("\n") == 1 and err.startswith("mrm-cosim: error: 3 bad --vary")
+    assert "empty range" in err and "no parameter 'zz'" in err and "m_p value -1" in err
+    assert not out.exists()
+    rc = main(["sweep", str(SMOKE), "--fmu-dir", str(fmu_dir), "--out", str(out),
+               "--vary", "controller_1.kind=list(0,1)", "--samples", "3"])
+    assert rc == 2 and "no random specification" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ the engine
+
+
+VARY = ["plant.k_f0=*uniform(0.7,1.3)", "plant.seed=randint(0,1000)",
+        "controller_1.f_tau_lp,controller_2.f_tau_lp=list(3,900)"]  # 900 Hz > Nyquist: fails
+
+
+def _sweep(out, fmu_dir, samples=3, **kw):
+    return prepare_sweep(SMOKE, VARY, out=out, samples=samples, seed=11, stop_time=T_STOP,
+                         fmu_dir=fmu_dir, **kw)
+
+
+@pytest.fixture(scope="module")
+def reference(client, fmu_dir, tmp_path_factory):
+    """The sweep on both workers, with the runs kept: (out, rows)."""
+    out = tmp_path_factory.mktemp("sweep") / "two"
+    res = _sweep(out, fmu_dir, keep_runs=True).run(client=client)
+    return out, res
+
+
+def test_sweep_rows_failures_runs_and_plots(reference):
+    out, res = reference
+    rows = _rows(out / "summary.csv")
+    assert [int(r["sample"]) for r in rows] == list(range(6))
+    assert len({r["worker"] for r in rows}) == 2          # both workers took samples
+    for r in rows:
+        if float(r["controller_1.f_tau_lp"]) == 900:
+            assert r["status"] == "failed" and "f_tau_lp = 900" in r["error"]
+            assert r["e_max_1"] == ""
+            continue
+        assert r["status"] == "ok" and r["error"] == ""
+        for j in (1, 2):
+            assert 0 < float(r[f"e_rms_{j}"]) <= float(r[f"e_max_{j}"]) < 2e-3
+            assert 0 < float(r[f"tau_err_rms_{j}"]) < 0.5
+            assert float(r[f"r_ratio_{j}"]) == pytest.approx(
+                float(r[f"r_peak_{j}"]) / float(r[f"r_bound_{j}"]), rel=1e-12)
+        assert float(r["wall_time"]) > 0
+    assert sum(r["status"] == "ok" for r in rows) == 3 and res.failed == 3
+    rec = json.loads((out / "samples" / "000000.json").read_text())  # strict JSON
+    assert rec["values"]["plant.seed"] == int(rows[0]["plant.seed"])
+    run = _rows(out / "runs" / "000000.csv")
+    assert len(run) == int(round(T_STOP / 1e-3)) + 1 and "controller_1.r" in run[0]
+    assert {p.name for p in out.glob("*.png")} >= {"distribution.png", "vs_plant.k_f0.png",
+                                                   "vs_plant.seed.png"}
+
+
+def test_same_seed_one_worker_same_metrics(reference, client, fmu_dir, tmp_path):
+    out, _ = reference
+    one = next(iter(client.scheduler_info()["workers"]))
+    res = _sweep(tmp_path / "one", fmu_dir).run(client=client, on_workers=[one], plots=False)
+    assert {r["worker"] for r in res.rows} == {one}
+    assert _results(_rows(tmp_path / "one" / "summary.csv")) == _results(
+        _rows(out / "summary.csv"))
+
+
+def test_resume_skips_finished_samples(reference, client, fmu_dir, tmp_path):
+    out = tmp_path / "res"
+    r1 = _sweep(out, fmu_dir, samples=1).run(client=client, plots=False)
+    assert (r1.ran, r1.reused) == (2, 0)
+    (out / "samples" / "000001.json").unlink()               # as if interrupted there
+    r2 = _sweep(out, fmu_dir, samples=3).run(client=client, plots=False)
+    assert (r2.ran, r2.reused) == (5, 1)
+    r3 = _sweep(out, fmu_dir, samples=3).run(client=client, plots=False)
+    assert (r3.ran, r3.reused) == (0, 6)
+    assert _results(_rows(out / "summary.csv")) == _results(_rows(reference[0] / "summary.csv"))
+    with pytest.raises(SweepError, match="holds another sweep \\(differs in: seed\\)"):
+        prepare_sweep(SMOKE, VARY, out=out, samples=3, seed=12, stop_time=T_STOP,
+                      fmu_dir=fmu_dir)
+
+
+@pytest.mark.slow
+def test_killed_worker_mid_sweep_every_row_completes(reference, client, fmu_dir, tmp_path):
+    pids = client.run(os.getpid)
+    killed = []
+
+    def kill_one(n, rec):
+        if n == 1:
+            addr = next(a for a in pids if a != rec["worker"])  # the one still busy
+            os.kill(pids[addr], signal.SIGKILL)
+            killed.append(addr)
+
+    res = _sweep(tmp_path / "kill", fmu_dir).run(client=client, on_result=kill_one,
+                                                 plots=False)
+    assert killed
+    rows = _rows(tmp_path / "kill" / "summary.csv")
+    assert [r["status"] for r in rows] == [r["status"] for r in _rows(
+        reference[0] / "summary.csv")]
+    assert _results(rows) == _results(_rows(reference[0] / "summary.csv"))
+    assert res.ran == 6
