@@ -299,6 +299,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     from mrm_cosim.cosim import ScenarioError
     from mrm_cosim.sweep import SpecError, SweepError, TextProgress, prepare_sweep
+    from mrm_cosim.sweep.engine import load_sweep_file
 
     problems = []
     if args.workers is not None and args.workers < 1:
@@ -312,16 +313,19 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if problems:
         raise UserError("; ".join(problems))
     try:
-        sw = prepare_sweep(args.scenario, args.vary, out=args.out, samples=args.samples,
-                           seed=args.seed, settle=args.settle, stop_time=args.stop_time,
-                           algorithm=args.algorithm, fmu_dir=args.fmu_dir,
-                           keep_runs=args.keep_runs)
+        kw = load_sweep_file(args.sweep_file) if args.sweep_file else {}
+        vary = kw.pop("vary", []) + args.vary
+        for k in ("samples", "seed", "settle", "stop_time", "algorithm"):
+            if getattr(args, k) is not None:
+                kw[k] = getattr(args, k)
+        sw = prepare_sweep(args.scenario, vary, out=args.out, fmu_dir=args.fmu_dir,
+                           keep_runs=args.keep_runs, **kw)
     except (ScenarioError, SpecError, SweepError) as exc:
         raise UserError(str(exc)) from None
     n = len(sw.values)
     engine = args.scheduler or f"local cluster of {args.workers or 'all local'} worker processes"
     print(f"{sw.scenario.name}: {n} samples ({sw.manifest['combinations']} combinations x "
-          f"{sw.manifest['samples']} draws, seed {args.seed}) on {engine} -> {args.out}",
+          f"{sw.manifest['samples']} draws, seed {sw.seed}) on {engine} -> {args.out}",
           flush=True)
     show = args.progress if args.progress is not None else True
     res = sw.run(scheduler=args.scheduler, workers=args.workers,
@@ -391,7 +395,10 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--samples", type=int, default=None,
                     help="random draws (default 16; each runs with every list/grid "
                          "combination)")
-    sw.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
+    sw.add_argument("--seed", type=int, default=None, help="seed of the draws (default 0)")
+    sw.add_argument("--sweep-file", default=None, metavar="FILE",
+                    help="TOML [sweep] table: vary, samples, seed, settle, stop_time, "
+                         "algorithm (the options given here override it; --vary adds)")
     sw.add_argument("--out", required=True, help="output folder (rerun the same to resume)")
     sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="existing Dask scheduler, e.g. tcp://HOST:8786 (default: a local "

@@ -272,3 +272,24 @@ def test_killed_worker_mid_sweep_every_row_completes(reference, client, fmu_dir,
         reference[0] / "summary.csv")]
     assert _results(rows) == _results(_rows(reference[0] / "summary.csv"))
     assert res.ran == 6
+
+
+def test_sweep_file_problems_at_once_and_the_shipped_study(fmu_dir, tmp_path):
+    from mrm_cosim.sweep.engine import load_sweep_file
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('extra = 1\n[sweep]\nvary = "plant.m_p=list(0)"\nsamples = 2.5\nfoo = 1\n')
+    with pytest.raises(SweepError, match=r"unknown top-level key 'extra'.*sweep.vary = "
+                                         r"'plant.m_p=list\(0\)' must be a list.*samples = 2.5 "
+                                         r"must be a int.*unknown key sweep.foo"):
+        load_sweep_file(bad)
+    kw = load_sweep_file(REPO / "studies" / "robustness.sweep.toml")
+    robust, pd = (prepare_sweep(REPO / "scenarios" / f, out=tmp_path / f, fmu_dir=fmu_dir,
+                                **{**kw, "samples": 5})
+                  for f in ("robustness.toml", "robustness_pd.toml"))
+    assert robust.values == pd.values and len(robust.values) == 5  # the same plants
+    assert {c["kind"] for n, c in ((n, c.parameters) for n, c in pd.scenario.components.items())
+            if n.startswith("controller")} == {1}
+    v = robust.values[0]
+    assert v["plant.k_w0"] / 0.5 == pytest.approx(v["plant.k_f0"] / 2500, rel=1e-12)
+    assert v["plant.f_s"] / 0.002 == pytest.approx(v["plant.f_c"] / 0.004, rel=1e-12)

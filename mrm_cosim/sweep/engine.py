@@ -198,7 +198,7 @@ def default_workers() -> int:
 
 def open_client(scheduler: str | None = None, workers: int | None = None):
     """A Dask client: of an existing cluster at ``scheduler``, else of a new ``LocalCluster``
-    of ``workers`` worker processes (one thread each, no dashboard).
+    of ``workers`` worker processes (one thread each, HTTP server on a free port).
 
     Returns
     -------
@@ -212,7 +212,7 @@ def open_client(scheduler: str | None = None, workers: int | None = None):
     if scheduler:
         return Client(scheduler, timeout="20s"), None
     cluster = LocalCluster(n_workers=workers or default_workers(), processes=True,
-                           threads_per_worker=1, dashboard_address=None,
+                           threads_per_worker=1, dashboard_address=":0",
                            silence_logs=logging.ERROR)
     return Client(cluster), cluster
 
@@ -575,3 +575,48 @@ def prepare_sweep(scenario: str | Path, vary: list[str], *, out: str | Path,
                 "n_samples": len(values), "combinations": n_combinations(specs)}
     return Sweep(sc, specs, values, out, seed, settle, fp, manifest, loops,
                  stop_time=stop_time, algorithm=algorithm, keep_runs=keep_runs)
+
+
+SWEEP_FILE_KEYS = {"vary": list, "samples": int, "seed": int, "settle": float,
+                   "stop_time": float, "algorithm": str, "description": str}
+
+
+def load_sweep_file(path: str | Path) -> dict[str, Any]:
+    """Read a sweep file: a TOML ``[sweep]`` table with ``vary`` (list of specifications) and
+    optionally ``samples``, ``seed``, ``settle``, ``stop_time``, ``algorithm``,
+    ``description`` (the keyword arguments of :func:`prepare_sweep`).
+
+    Raises
+    ------
+    SweepError
+        Naming every problem of the file at once.
+    """
+    import tomllib
+
+    p = Path(path)
+    if not p.is_file():
+        raise SweepError(f"{p}: no such sweep file")
+    try:
+        doc = tomllib.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise SweepError(f"{p}: not valid TOML: {exc}") from None
+    problems = [f"unknown top-level key {k!r} (a sweep file has one [sweep] table)"
+                for k in doc if k != "sweep"]
+    sw = doc.get("sweep")
+    if not isinstance(sw, dict):
+        problems.append("no [sweep] table")
+        sw = {}
+    for k, v in sw.items():
+        typ = SWEEP_FILE_KEYS.get(k)
+        if typ is None:
+            problems.append(f"unknown key sweep.{k} (known: {', '.join(SWEEP_FILE_KEYS)})")
+        elif typ is float and isinstance(v, int) and not isinstance(v, bool):
+            sw[k] = float(v)
+        elif not isinstance(v, typ) or isinstance(v, bool):
+            problems.append(f"sweep.{k} = {v!r} must be a {typ.__name__}")
+        elif k == "vary" and not all(isinstance(s, str) for s in v):
+            problems.append("sweep.vary must be a list of strings")
+    if problems:
+        raise SweepError(f"{p}: " + "; ".join(problems))
+    sw.pop("description", None)
+    return sw
