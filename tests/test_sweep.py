@@ -254,6 +254,33 @@ def test_resume_skips_finished_samples(reference, client, fmu_dir, tmp_path):
 
 
 @pytest.mark.slow
+def test_fleet_diagnosis_one_table(client, tmp_path):
+    from mrm_cosim.diagnosis.synth import synthesize, write_measurements
+    from mrm_cosim.sweep.fleet import diagnose_fleet, fleet_files
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    write_measurements(logs / "robot_a.csv", synthesize([], seed=1, duration=3.0))
+    write_measurements(logs / "robot_b.csv.gz",
+                       synthesize(["coulomb_viscous"], amplitude=2.0, seed=2, duration=3.0))
+    (logs / "robot_c.csv").write_text("time,q_meas_1\n0,0\n")       # not a measurement file
+    (logs / "notes.txt").write_text("ignored")
+    with pytest.raises(ValueError, match="no measurement files .* in: nowhere/\\*.csv"):
+        fleet_files([str(logs), "nowhere/*.csv"])
+    rows = diagnose_fleet([str(logs)], tmp_path / "fleet", client=client)
+    table = _rows(tmp_path / "fleet" / "fleet.csv")
+    assert [Path(r["file"]).name for r in table] == ["robot_a.csv", "robot_b.csv.gz",
+                                                     "robot_c.csv"]
+    assert [r["status"] for r in rows] == ["ok", "ok", "failed"]
+    assert table[2]["error"] and table[2]["missing_effects"] == ""
+    assert "coulomb_viscous" in table[1]["missing_effects"].split("+")
+    for r in table[:2]:
+        assert 0.0 <= float(r["explained_fraction"]) <= 1.0
+        assert Path(r["report"]).is_file()
+        json.loads((Path(r["report"]).parent / "diagnosis.json").read_text())
+
+
+@pytest.mark.slow
 def test_killed_worker_mid_sweep_every_row_completes(reference, client, fmu_dir, tmp_path):
     pids = client.run(os.getpid)
     killed = []
