@@ -76,11 +76,16 @@ def main() -> None:
     import matplotlib.pyplot as plt
 
     fig, axs = plt.subplots(1, 2, figsize=(10, 3.6))
+    bins = {}
+    for key in ("e_max", "r_ratio"):
+        x = np.log10(np.concatenate([arr(law, key) for law in LAWS]))
+        bins[key] = np.linspace(min(x.min(), np.log10(LIMIT) if key == "e_max" else 0.0) - 0.1,
+                                x.max() + 0.1, 40)
     for law, color in zip(LAWS, ("C0", "C3"), strict=True):
         e, rr = arr(law, "e_max"), arr(law, "r_ratio")
         lab = f"{'robust law (41)' if law == 'robust' else 'PD baseline'} ({len(e)} runs)"
-        axs[0].hist(np.log10(e), bins=30, alpha=0.6, color=color, label=lab)
-        axs[1].hist(np.log10(rr), bins=30, alpha=0.6, color=color, label=lab)
+        axs[0].hist(np.log10(e), bins=bins["e_max"], alpha=0.6, color=color, label=lab)
+        axs[1].hist(np.log10(rr), bins=bins["r_ratio"], alpha=0.6, color=color, label=lab)
     axs[0].axvline(np.log10(LIMIT), color="k", ls=":", lw=1)
     axs[0].set_xlabel("log10 max |q - q_d| after 2 s, worse joint (rad)")
     axs[1].axvline(0.0, color="k", ls="--", lw=1)

@@ -12,7 +12,9 @@ of the scenario loads the numba caches). Then, paired, on the same cluster:
    what a worker does minus the scheduling.
 
 Prints the speed-up (target >= 1.7 x) and the overhead per sample, (1-worker sweep time / samples
-- direct time per sample) / direct time per sample (target <= 10 %). The machine's load average
+- direct time per sample) / direct time per sample (target <= 10 %); and the same against the
+mean ``task_time`` the worker measured around each sample in that sweep (load, run, metrics),
+which is timed under the same load as the sweep. The machine's load average
 is printed too: the figures mean little on a machine whose cores are busy with other work.
 
 Usage: ``python benchmarks/sweep_speed.py [--seconds 10] [--samples 16] [--direct 3]``
@@ -110,6 +112,9 @@ def main() -> None:
           f"{', '.join(f'{d:.3f}' for d in direct)})")
     print(f"overhead per sample on 1 worker: {per - t_direct:+.3f} s = "
           f"{100 * (per - t_direct) / t_direct:+.1f} % of a direct run (target <= 10 %)")
+    task = sum(float(r["task_time"]) for r in r1.rows) / len(r1.rows)
+    print(f"same, against the samples' own task time on the worker ({task:.3f} s, measured in "
+          f"the same sweep): {per - task:+.3f} s = {100 * (per - task) / task:+.1f} %")
     print(f"load average after: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
     shutil.rmtree(tmp, ignore_errors=True)
 
