@@ -108,6 +108,10 @@ def main() -> None:
     per = t_one / args.samples
     print(f"1 worker : {t_one:7.2f} s  ({per:.3f} s per sample)")
     print(f"2 workers: {t_two:7.2f} s  speed-up {t_one / t_two:.2f} x (target >= 1.7 x)")
+    for name, r in (("1 worker", r1), ("2 workers", r2)):
+        task = sorted(float(x["task_time"]) for x in r.rows)
+        print(f"  task time per sample on the worker, {name}: median {task[len(task) // 2]:.3f} s"
+              f" (if it grows with 2 workers, the 2 cores are not free for them)")
     print(f"direct run in process: {t_direct:.3f} s per sample (mean of {len(direct)}: "
           f"{', '.join(f'{d:.3f}' for d in direct)})")
     print(f"overhead per sample on 1 worker: {per - t_direct:+.3f} s = "

@@ -320,3 +320,28 @@ def test_sweep_file_problems_at_once_and_the_shipped_study(fmu_dir, tmp_path):
     v = robust.values[0]
     assert v["plant.k_w0"] / 0.5 == pytest.approx(v["plant.k_f0"] / 2500, rel=1e-12)
     assert v["plant.f_s"] / 0.002 == pytest.approx(v["plant.f_c"] / 0.004, rel=1e-12)
+
+
+def test_cli_sweep_progress_summary_and_resume(client, fmu_dir, tmp_path, capsys, monkeypatch):
+    import mrm_cosim.sweep.engine as eng
+
+    class Shared:  # the module's cluster, left open by the command
+        def __getattr__(self, name):
+            return getattr(client, name)
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(eng, "open_client", lambda scheduler, workers: (Shared(), None))
+    out = tmp_path / "cli"
+    argv = ["sweep", str(SMOKE), "--fmu-dir", str(fmu_dir), "--out", str(out), "--stop-time",
+            str(T_STOP), "--vary", "plant.m_p=uniform(0,0.5)", "--samples", "2", "--seed", "3",
+            "--no-plots"]
+    assert main(argv) == 0
+    cap = capsys.readouterr()
+    assert "2 samples (1 combinations x 2 draws, seed 3)" in cap.out
+    assert "2 samples run, 0 reused" in cap.out and "of 2 runs:" in cap.out
+    assert "2/2 samples" in cap.err and "eta" in cap.err
+    assert len(_rows(out / "summary.csv")) == 2 and not list(out.glob("*.png"))
+    assert main(argv) == 0
+    assert "0 samples run, 2 reused" in capsys.readouterr().out
