@@ -345,3 +345,19 @@ def test_cli_sweep_progress_summary_and_resume(client, fmu_dir, tmp_path, capsys
     assert len(_rows(out / "summary.csv")) == 2 and not list(out.glob("*.png"))
     assert main(argv) == 0
     assert "0 samples run, 2 reused" in capsys.readouterr().out
+
+
+def test_progress_eta_counts_only_this_sessions_samples():
+    import io
+
+    from mrm_cosim.sweep import TextProgress
+
+    buf = io.StringIO()
+    p = TextProgress(10, stream=buf)
+    p(6, 0)                      # 6 reused: no rate yet
+    p.t0 -= 4.0                  # 4 s later, 2 samples more: 2 s each, 2 left
+    p(8, 1)
+    lines = buf.getvalue().splitlines()
+    assert "6/10 samples" in lines[0] and "eta      ? s" in lines[0]
+    eta = float(lines[-1].split("eta")[1].split()[0])
+    assert "8/10 samples (1 failed)" in lines[-1] and eta == pytest.approx(4.0, abs=0.2)

@@ -236,7 +236,8 @@ class SweepResult:
 
 class TextProgress:
     """Progress over samples on a stream: a bar redrawn in place on a terminal, else a line
-    every twentieth of the sweep; elapsed time and ETA from this session's rate."""
+    every twentieth of the sweep; elapsed time and ETA from this session's rate (the samples
+    already done when it is first called, reused ones, do not count for the rate)."""
 
     def __init__(self, total: int, stream=None) -> None:
         self.stream = stream or sys.stderr
@@ -244,11 +245,16 @@ class TextProgress:
         self.t0 = time.perf_counter()
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self._last = -1
+        self._base: int | None = None
 
     def __call__(self, done: int, failed: int) -> None:
+        if self._base is None:
+            self._base = done
         el = time.perf_counter() - self.t0
         frac = done / self.total if self.total else 1.0
-        eta = el / done * (self.total - done) if done else math.nan
+        new = done - self._base
+        eta = el / new * (self.total - done) if new else (0.0 if done >= self.total
+                                                          else math.nan)
         w = 30
         bar = "#" * int(w * frac) + "-" * (w - int(w * frac))
         eta_s = f"{eta:6.1f} s" if math.isfinite(eta) else "     ? s"
