@@ -38,14 +38,22 @@ def ours(smoke):
 
 @pytest.mark.parametrize("scenario", sorted(p.name for p in SCEN.glob("*.toml")))
 def test_every_shipped_scenario_exports_a_schema_valid_ssd(scenario, fmu_dir, tmp_path):
-    """fmpy validates the SSD against the SSP 1.0 schemas it ships (an ``ssc:Annotation``
-    holds one element; connectors, elements and connections in schema order)."""
+    """fmpy and pyssp-standard validate the SSD against the SSP 1.0 schemas (an
+    ``ssc:Annotation`` holds one element; connectors, elements and connections in schema
+    order)."""
     from fmpy.ssp.ssd import read_ssd
+    from pyssp_standard.ssd import SSD
 
     sc = load_scenario(SCEN / scenario, fmu_dir=fmu_dir)
     path = export_ssp(sc, tmp_path / "s.ssp")
     ssd = read_ssd(str(path), validate=True)
     assert [c.name for c in ssd.system.elements] == list(sc.components)
+    # and pyssp-standard's compliance check (xmlschema, the SSP 1.0 schemas it ships)
+    with zipfile.ZipFile(path) as z:
+        z.extract("SystemStructure.ssd", tmp_path)
+    with SSD(tmp_path / "SystemStructure.ssd") as other:
+        other.__check_compliance__()  # raises xmlschema's XMLSchemaValidationError
+        assert len(other.connections()) == len(sc.connections) + len(sc.record)
 
 
 def test_recorded_variables_are_system_outputs_and_read_back_without_our_annotation(
