@@ -98,13 +98,15 @@ def diagnose_file(path: str, report_dir: str | None) -> dict[str, Any]:
             (d / "diagnosis.json").write_text(json.dumps(
                 _strict({k: v for k, v in res.items() if not k.startswith("_")}),
                 indent=1, allow_nan=False, default=float) + "\n")
-            try:
-                from mrm_cosim.diagnosis.report import write_report
+            from mrm_cosim.diagnosis.compare import analyse
+            from mrm_cosim.diagnosis.report import write_report
+            from mrm_cosim.diagnosis.verdict import Findings, fingerprint
+            from mrm_cosim.params import Effects
 
-                write_report(data, d, arm=arm, diagnosis=res)
-                row["report"] = str(d / "index.html")
-            except ImportError:
-                row["report"] = str(d / "diagnosis.json")
+            # the same report `mrm-cosim diagnose --report` writes, from results computed once
+            findings = Findings(source=path, fingerprint=fingerprint(path, arm, Effects()),
+                                analysis=analyse(data, arm, Effects()), diagnosis=res)
+            row["report"] = str(write_report(findings, d, data))
         row["status"] = "ok"
     except Exception as exc:  # noqa: BLE001 - a bad file is its row's error
         row["error"] = f"{type(exc).__name__}: {exc}"
