@@ -241,7 +241,14 @@ class MrmSlave(Fmi2Slave, metaclass=_DefinedOnce):
             self.fail(f"fmi2Set{kind} failed: {_describe(exc)}")
 
     def set_real(self, vrs, values):
-        self._set(fast_set_real, "Real", vrs, values)
+        # the hot path (several calls per step): _set's checks inlined, one frame fewer
+        try:
+            if self._mrm_initialized and not self._mrm_fixed.keys().isdisjoint(vrs):
+                self._set(fast_set_real, "Real", vrs, values)  # refuses and logs
+                return
+            fast_set_real(self, vrs, values)
+        except Exception as exc:  # noqa: BLE001 - an unknown reference, a wrong type
+            self.fail(f"fmi2SetReal failed: {_describe(exc)}")
 
     def set_integer(self, vrs, values):
         self._set(Fmi2Slave.set_integer, "Integer", vrs, values)
@@ -266,7 +273,11 @@ class MrmSlave(Fmi2Slave, metaclass=_DefinedOnce):
         return fast_get_real(self, vrs)
 
     def get_real(self, vrs):
-        return self._get(type(self).read_real, "Real", vrs, float("nan"))
+        try:  # the hot path: _get inlined
+            return self.read_real(vrs)
+        except Exception as exc:  # noqa: BLE001
+            self.log(one_line(f"fmi2GetReal failed: {_describe(exc)}"), Fmi2Status.error)
+            return [float("nan")] * len(vrs)
 
     def get_integer(self, vrs):
         return self._get(Fmi2Slave.get_integer, "Integer", vrs, 0)
