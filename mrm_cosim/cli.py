@@ -180,21 +180,17 @@ def cmd_export_ssp(args: argparse.Namespace) -> int:
 def _load_file(path: str, arm=None) -> dict:
     """Strictly load a measurement file; say which of its columns the tools do not use."""
     from mrm_cosim.measurements import MeasurementError, load_measurements
-    from mrm_cosim.measurements.io import extra_columns
 
     try:
         data = load_measurements(path, arm=arm)
-        extra = extra_columns(path)
     except MeasurementError as exc:
         raise UserError(str(exc)) from None
-    if extra:
-        shown = ", ".join(extra[:8]) + (f" and {len(extra) - 8} more" if len(extra) > 8 else "")
-        print(f"note: ignoring columns not used by the model: {shown}")
+    _note_extra_columns(path)
     return data
 
 
 def _load_data_and_model(args: argparse.Namespace):
-    from mrm_cosim.params import ArmParams, Effects, ParameterError
+    from mrm_cosim.params import ParameterError
 
     # every output is checked before the (long) work starts
     inputs = (args.data, getattr(args, "model", None))
@@ -206,30 +202,25 @@ def _load_data_and_model(args: argparse.Namespace):
             if p in seen:
                 raise UserError(f"{seen[p]} and {name} both name {getattr(args, opt)}")
             seen[p] = name
-    arm, eff = ArmParams(), Effects()
-    if getattr(args, "model", None):
-        from mrm_cosim.diagnosis.improve import load_model
-
-        try:
-            arm, eff = load_model(args.model)
-        except ParameterError as exc:
-            raise UserError(str(exc)) from None
-    # the model's tau_max, K_t and gamma set the bounds of a plausible current and torque
-    data = _load_file(args.data, arm=arm)
-    h = float(data["time"][1] - data["time"][0])
-    if abs(h - arm.h_s) > 1e-9 * arm.h_s:
-        try:
-            arm = arm.replace(h_s=h).validate()
-        except ParameterError as exc:
-            raise UserError(f"{args.data}: sample period {h:g} s: {exc}") from None
+    from mrm_cosim.diagnosis.inputs import load_case, load_model_or_reference
     from mrm_cosim.measurements import MeasurementError
-    from mrm_cosim.measurements.io import check_for_diagnosis
 
     try:
-        check_for_diagnosis(data, args.data)
-    except MeasurementError as exc:
+        arm, eff = load_model_or_reference(getattr(args, "model", None))
+        loaded = load_case(args.data, arm=arm, effects=eff)
+    except (ParameterError, MeasurementError) as exc:
         raise UserError(str(exc)) from None
-    return data, arm, eff
+    _note_extra_columns(args.data)
+    return loaded
+
+
+def _note_extra_columns(path: str) -> None:
+    from mrm_cosim.measurements.io import extra_columns
+
+    extra = extra_columns(path)
+    if extra:
+        shown = ", ".join(extra[:8]) + (f" and {len(extra) - 8} more" if len(extra) > 8 else "")
+        print(f"note: ignoring columns not used by the model: {shown}")
 
 
 def _write_json(path: str | None, obj: dict) -> None:
@@ -313,10 +304,74 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fleet_mode(args: argparse.Namespace) -> bool:
+    """Several files (more than one argument, a folder, a glob) or a fleet option: one table
+    for all of them (:func:`cmd_fleet`); else ``args.data`` becomes the one file."""
+    from mrm_cosim.sweep.fleet import is_pattern
+
+    fleet = (len(args.data) > 1 or any(is_pattern(d) for d in args.data)
+             or args.out is not None or args.scheduler is not None
+             or args.workers is not None or args.no_reports)
+    if not fleet:
+        args.data = args.data[0]
+    return fleet
+
+
+def cmd_fleet(args: argparse.Namespace) -> int:
+    """``diagnose`` or ``improve`` of many files on the Dask engine: one table, a report each."""
+    from mrm_cosim.params import ParameterError
+    from mrm_cosim.sweep import TextProgress
+    from mrm_cosim.sweep.fleet import fleet_files, run_fleet
+
+    problems = []
+    for opt, where in (("report", "OUT/reports/NAME/"), ("save_model", "OUT/models/NAME.toml")):
+        if getattr(args, opt, None):
+            problems.append(f"--{opt.replace('_', '-')} is for one file; with several, each "
+                            f"file's goes to {where} (--out OUT)")
+    _check_engine(args, problems)
+    try:
+        files = fleet_files(args.data)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    if args.model:
+        from mrm_cosim.diagnosis.inputs import load_model_or_reference
+
+        try:
+            load_model_or_reference(args.model)
+        except ParameterError as exc:
+            raise UserError(str(exc)) from None
+    out = _out(args.out or "out/fleet", "folder", "--out", *files)
+    for name in ("fleet.csv", "fleet.json", "index.html"):
+        _out(out / name, "file", "--out", *files)
+    if args.json:
+        _out(args.json, "file", "--json", *files)
+    engine = args.scheduler or f"a local cluster of {args.workers or 'all local'} workers"
+    print(f"{args.command}: {len(files)} files on {engine} -> {out}", flush=True)
+    try:
+        res = run_fleet([str(f) for f in files], out, command=args.command,
+                        add=list(dict.fromkeys(getattr(args, "add", None) or [])),
+                        model=args.model, scheduler=args.scheduler, workers=args.workers,
+                        reports=not args.no_reports, progress=TextProgress(len(files),
+                                                                           unit="files"))
+    except (ValueError, ParameterError) as exc:
+        raise UserError(str(exc)) from None
+    for line in res.summary_lines():
+        print(line)
+    print(f"wrote {res.table}, {res.json}, {res.index}")
+    if args.json:
+        from mrm_cosim.paths import atomic_write
+
+        atomic_write(args.json, res.json.read_text(encoding="utf-8"))
+        print(f"wrote {args.json}")
+    return 0
+
+
 def cmd_diagnose(args: argparse.Namespace) -> int:
     """Where the model fails and which effect of the vocabulary is missing."""
     from mrm_cosim.diagnosis.diagnose import diagnose
 
+    if _fleet_mode(args):
+        return cmd_fleet(args)
     data, arm, eff = _load_data_and_model(args)
     res = diagnose(data, arm, eff)
     f = _findings(args, data, arm, eff, diagnosis=res)
@@ -337,6 +392,8 @@ def cmd_improve(args: argparse.Namespace) -> int:
     for e in args.add:
         if e not in EFFECT_NAMES:
             raise UserError(f"--add {e}: unknown effect; known: {', '.join(EFFECT_NAMES)}")
+    if _fleet_mode(args):
+        return cmd_fleet(args)
     data, arm, eff = _load_data_and_model(args)
     try:
         imp = fit_model(data, list(dict.fromkeys(args.add)), arm, eff)
@@ -376,15 +433,11 @@ def cmd_figures(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_sweep(args: argparse.Namespace) -> int:
-    """Run a scenario once per sample of the varied parameters, on dask.distributed."""
+def _check_engine(args: argparse.Namespace, problems: list[str] | None = None) -> None:
+    """Refuse bad ``--workers`` / ``--scheduler`` options (with ``problems`` found before)."""
     import re
 
-    from mrm_cosim.cosim import ScenarioError
-    from mrm_cosim.sweep import SpecError, SweepError, TextProgress, prepare_sweep
-    from mrm_cosim.sweep.engine import load_sweep_file
-
-    problems = []
+    problems = list(problems or [])
     if args.workers is not None and args.workers < 1:
         problems.append(f"--workers {args.workers} must be >= 1")
     if args.workers is not None and args.scheduler:
@@ -395,6 +448,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                         "tcp://HOST:8786")
     if problems:
         raise UserError("; ".join(problems))
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Run a scenario once per sample of the varied parameters, on dask.distributed."""
+    from mrm_cosim.cosim import ScenarioError
+    from mrm_cosim.sweep import SpecError, SweepError, TextProgress, prepare_sweep
+    from mrm_cosim.sweep.engine import load_sweep_file
+
+    _check_engine(args)
     try:
         kw = load_sweep_file(args.sweep_file) if args.sweep_file else {}
         vary = kw.pop("vary", []) + args.vary
@@ -523,7 +585,22 @@ def build_parser() -> argparse.ArgumentParser:
                             ("improve", cmd_improve, "add effects, fit them, show the held-out "
                              "error")):
         d = sub.add_parser(name, help=hlp)
-        d.add_argument("data", help="measurement file (.csv or .csv.gz, docs/measurements.md)")
+        if name == "compare":
+            d.add_argument("data", help="measurement file (.csv or .csv.gz, "
+                           "docs/measurements.md)")
+        else:
+            d.add_argument("data", nargs="+", metavar="DATA",
+                           help="measurement file (.csv or .csv.gz, docs/measurements.md); "
+                                "several files, folders or quoted globs: a fleet, one table "
+                                "for all (OUT/fleet.csv, OUT/index.html), a report each")
+            d.add_argument("--out", default=None, metavar="OUT",
+                           help="fleet: output folder (default out/fleet)")
+            d.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                           help="fleet: an existing Dask scheduler (tcp://HOST:8786)")
+            d.add_argument("--workers", type=int, default=None,
+                           help="fleet: worker processes of the local cluster (default: cores)")
+            d.add_argument("--no-reports", action="store_true",
+                           help="fleet: only the table, no report per file")
         d.add_argument("--model", default=None, help="model file of your arm (TOML; default: "
                        "the reference arm)")
         d.add_argument("--json", default=None, help="write the result as JSON to this file")

@@ -253,18 +253,25 @@ def test_resume_skips_finished_samples(reference, client, fmu_dir, tmp_path):
                       fmu_dir=fmu_dir)
 
 
-@pytest.mark.slow
-def test_fleet_diagnosis_one_table(client, tmp_path):
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    """A fleet's folder: a nominal log, one with strong Coulomb/viscous friction, a file that
+    is no measurement file, and one that is not a .csv (ignored)."""
     from mrm_cosim.diagnosis.synth import synthesize, write_measurements
+
+    d = tmp_path_factory.mktemp("logs")
+    write_measurements(d / "robot_a.csv", synthesize([], seed=1, duration=3.0))
+    write_measurements(d / "robot_b.csv.gz",
+                       synthesize(["coulomb_viscous"], amplitude=2.0, seed=2, duration=3.0))
+    (d / "robot_c.csv").write_text("time,q_meas_1\n0,0\n")       # not a measurement file
+    (d / "notes.txt").write_text("ignored")
+    return d
+
+
+@pytest.mark.slow
+def test_fleet_diagnosis_one_table(client, logs, tmp_path):
     from mrm_cosim.sweep.fleet import diagnose_fleet, fleet_files
 
-    logs = tmp_path / "logs"
-    logs.mkdir()
-    write_measurements(logs / "robot_a.csv", synthesize([], seed=1, duration=3.0))
-    write_measurements(logs / "robot_b.csv.gz",
-                       synthesize(["coulomb_viscous"], amplitude=2.0, seed=2, duration=3.0))
-    (logs / "robot_c.csv").write_text("time,q_meas_1\n0,0\n")       # not a measurement file
-    (logs / "notes.txt").write_text("ignored")
     with pytest.raises(ValueError, match="no measurement files .* in: nowhere/\\*.csv"):
         fleet_files([str(logs), "nowhere/*.csv"])
     rows = diagnose_fleet([str(logs)], tmp_path / "fleet", client=client)
@@ -272,12 +279,79 @@ def test_fleet_diagnosis_one_table(client, tmp_path):
     assert [Path(r["file"]).name for r in table] == ["robot_a.csv", "robot_b.csv.gz",
                                                      "robot_c.csv"]
     assert [r["status"] for r in rows] == ["ok", "ok", "failed"]
-    assert table[2]["error"] and table[2]["missing_effects"] == ""
+    assert "missing required columns" in table[2]["error"] and table[2]["missing_effects"] == ""
     assert "coulomb_viscous" in table[1]["missing_effects"].split("+")
     for r in table[:2]:
         assert 0.0 <= float(r["explained_fraction"]) <= 1.0
         assert Path(r["report"]).is_file()
         json.loads((Path(r["report"]).parent / "diagnosis.json").read_text())
+    # the same rows as strict JSON, and a page linking each report
+    doc = json.loads((tmp_path / "fleet" / "fleet.json").read_text(),
+                     parse_constant=lambda c: pytest.fail(f"bare {c} in fleet.json"))
+    assert [r["status"] for r in doc["rows"]] == ["ok", "ok", "failed"]
+    page = (tmp_path / "fleet" / "index.html").read_text()
+    assert page.count('href="reports/') == 2 and "robot_c.csv" in page
+
+
+@pytest.mark.slow
+def test_fleet_improve_fits_each_file_and_saves_its_model(client, logs, tmp_path):
+    from mrm_cosim.diagnosis.improve import fit_model, load_model
+    from mrm_cosim.diagnosis.inputs import load_case
+    from mrm_cosim.sweep.fleet import run_fleet
+
+    with pytest.raises(ValueError, match="unknown effect\\(s\\) frictionn"):
+        run_fleet([str(logs)], tmp_path / "x", command="improve", add=["frictionn"],
+                  client=client)
+    res = run_fleet([str(logs)], tmp_path / "imp", command="improve", add=["coulomb_viscous"],
+                    client=client, reports=False)
+    assert [r["status"] for r in res.rows] == ["ok", "ok", "failed"]
+    b = res.rows[1]
+    # the fleet's row is what `improve` of that file alone gives
+    data, arm, eff = load_case(b["file"])
+    alone = fit_model(data, ["coulomb_viscous"], arm, eff)
+    assert b["error_after"] == pytest.approx(alone.error_after, rel=1e-9)
+    assert b["reduction"] > 0.9  # strong friction, fitted: most of the error goes
+    arm, eff = load_model(b["model"])
+    assert eff.fc_delta_1 == pytest.approx(float(b["parameters"].split(";")[0].split("=")[1]),
+                                           rel=1e-5)
+    assert not (tmp_path / "imp" / "reports").exists()
+
+
+@pytest.mark.slow
+def test_cli_fleet_on_an_existing_scheduler(client, logs, tmp_path, capsys):
+    out = tmp_path / "cli"
+    rc = main(["diagnose", str(logs / "robot_a.csv"), str(logs / "*.gz"), "--out", str(out),
+               "--scheduler", client.scheduler.address, "--json", str(tmp_path / "f.json")])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    assert "2 files, 2 done, 0 failed" in text
+    assert [Path(r["file"]).name for r in _rows(out / "fleet.csv")] == ["robot_a.csv",
+                                                                       "robot_b.csv.gz"]
+    assert json.loads((tmp_path / "f.json").read_text())["command"] == "diagnose"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["diagnose", "{logs}", "--report", "r"], "--report is for one file"),
+    (["improve", "{logs}", "--add", "stribeck", "--save-model", "m.toml"],
+     "--save-model is for one file"),
+    (["diagnose", "{logs}/none*.csv"], "no measurement files"),
+    (["diagnose", "{logs}", "--workers", "0"], "--workers 0 must be >= 1"),
+    (["diagnose", "{logs}", "--scheduler", "nowhere"], "is not an address"),
+    (["diagnose", "{logs}", "--out", "{logs}/robot_a.csv"], "is a file, expected a folder"),
+    (["diagnose", "{logs}", "--model", "{logs}/notes.txt"], "model file .*notes.txt"),
+])
+def test_cli_fleet_refuses_bad_options_before_any_work(logs, tmp_path, capsys, monkeypatch,
+                                                       argv, message):
+    import re
+
+    monkeypatch.chdir(tmp_path)
+    before = sorted(p.name for p in logs.iterdir())
+    rc = main([a.format(logs=logs) for a in argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and re.search(message, err), err
+    assert len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in logs.iterdir()) == before
+    assert list(tmp_path.iterdir()) == []  # no out/fleet, nothing written
 
 
 @pytest.mark.slow

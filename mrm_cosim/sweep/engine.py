@@ -239,9 +239,10 @@ class TextProgress:
     every twentieth of the sweep; elapsed time and ETA from this session's rate (the samples
     already done when it is first called, reused ones, do not count for the rate)."""
 
-    def __init__(self, total: int, stream=None) -> None:
+    def __init__(self, total: int, stream=None, unit: str = "samples") -> None:
         self.stream = stream or sys.stderr
         self.total = total
+        self.unit = unit
         self.t0 = time.perf_counter()
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self._last = -1
@@ -258,7 +259,7 @@ class TextProgress:
         w = 30
         bar = "#" * int(w * frac) + "-" * (w - int(w * frac))
         eta_s = f"{eta:6.1f} s" if math.isfinite(eta) else "     ? s"
-        msg = (f"[{bar}] {done}/{self.total} samples"
+        msg = (f"[{bar}] {done}/{self.total} {self.unit}"
                + (f" ({failed} failed)" if failed else "")
                + f"  elapsed {el:6.1f} s  eta {eta_s}")
         if self.tty:

@@ -1,30 +1,45 @@
-"""Fleets: ``diagnose`` over many measurement files on the same Dask engine as the sweeps.
+"""Fleets: ``diagnose`` or ``improve`` over many measurement files, on the sweeps' Dask engine.
 
 :func:`fleet_files` expands folders and globs into measurement files (``.csv``, ``.csv.gz``);
-:func:`diagnose_fleet` runs :func:`mrm_cosim.diagnosis.diagnose.diagnose` on each one, one Dask
-task per file, and writes ``out/fleet.csv`` (a row per file: ``file``, ``status``,
-``missing_effects`` separated by ``+``, ``explained_fraction`` (the fraction of the residual the
-missing effects explain, ``fit.explained_by_missing_effects``), ``report`` (the file's report
-folder, with ``index.html``), ``task_time``, ``worker``, ``error``) and per file
-``out/reports/<name>/diagnosis.json`` plus its report pictures. A file that cannot be read or
-diagnosed is a row with its error; the others go on.
+:func:`run_fleet` runs one task per file (:func:`diagnose_file` or :func:`improve_file`) and
+writes, in the output folder:
+
+* ``fleet.csv``: a row per file, in file order (columns :data:`DIAGNOSE_COLUMNS` or
+  :data:`IMPROVE_COLUMNS`), and the same rows as strict JSON in ``fleet.json``;
+* ``index.html``: that table, each file linked to its report;
+* per file, ``reports/<name>/`` with the report (``index.html``) and the command's JSON
+  (``diagnosis.json`` or ``improve.json``), and for ``improve`` the fitted model file
+  ``models/<name>.toml`` (``--model`` of the other commands takes it).
+
+A file that cannot be read, diagnosed or fitted is a row with its error (``status`` ``failed``;
+``lost`` if the engine gave up on the task); the others go on. The model file is checked once,
+before any task starts.
 """
 
 from __future__ import annotations
 
 import csv
 import glob
+import html
 import math
+import os
 import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 SUFFIXES = (".csv", ".csv.gz")
-COLUMNS = ("file", "status", "missing_effects", "explained_fraction", "report", "task_time",
-           "worker", "error")
+_COMMON = ("report", "task_time", "worker", "error")
+#: columns of ``fleet.csv`` for ``diagnose``
+DIAGNOSE_COLUMNS = ("file", "status", "missing_effects", "explained_fraction") + _COMMON
+#: columns of ``fleet.csv`` for ``improve``
+IMPROVE_COLUMNS = ("file", "status", "effects", "error_before", "error_after", "reduction",
+                   "parameters", "model") + _COMMON
+COLUMNS = DIAGNOSE_COLUMNS  # the former name
 
 
-def fleet_files(patterns: list[str]) -> list[Path]:
+def fleet_files(patterns: Sequence[str]) -> list[Path]:
     """The measurement files named by folders (their ``*.csv``, ``*.csv.gz``), globs or paths,
     sorted, without duplicates.
 
@@ -38,15 +53,24 @@ def fleet_files(patterns: list[str]) -> list[Path]:
     for pat in patterns:
         p = Path(pat)
         if p.is_dir():
-            found = sorted(f for f in p.iterdir() if f.name.endswith(SUFFIXES))
+            found = sorted(f for f in p.iterdir() if f.name.endswith(SUFFIXES) and f.is_file())
+        elif p.is_file():
+            found = [p] if p.name.endswith(SUFFIXES) else []
         else:
-            found = sorted(Path(f) for f in glob.glob(pat) if f.endswith(SUFFIXES))
+            found = sorted(Path(f) for f in glob.glob(pat) if f.endswith(SUFFIXES)
+                           and Path(f).is_file())
         if not found:
             empty.append(pat)
         out += [f for f in found if f not in out]
     if empty:
         raise ValueError("no measurement files (.csv, .csv.gz) in: " + ", ".join(empty))
     return out
+
+
+def is_pattern(arg: str) -> bool:
+    """True if ``arg`` names several files: a folder, or a glob that is not an existing file."""
+    p = Path(arg)
+    return p.is_dir() or (not p.exists() and glob.has_magic(arg))
 
 
 def _report_name(path: Path, taken: set[str]) -> str:
@@ -58,55 +82,64 @@ def _report_name(path: Path, taken: set[str]) -> str:
     return name
 
 
-def diagnose_file(path: str, report_dir: str | None) -> dict[str, Any]:
-    """Diagnose one file (on a worker); never raises for a bad file.
+def _row(path: str, columns: Sequence[str]) -> dict[str, Any]:
+    from mrm_cosim.sweep.engine import _worker_name
+
+    row: dict[str, Any] = {c: "" for c in columns}
+    row.update(file=path, status="failed", worker=_worker_name())
+    return row
+
+
+def _findings(path: str, data, arm, eff, **kw):
+    from mrm_cosim.diagnosis.compare import analyse
+    from mrm_cosim.diagnosis.verdict import Findings, fingerprint
+
+    return Findings(source=path, fingerprint=fingerprint(path, arm, eff),
+                    analysis=analyse(data, arm, eff), **kw)
+
+
+def _write_json(path: Path, obj: dict) -> None:
+    from mrm_cosim.paths import atomic_write, dumps_strict
+
+    atomic_write(path, dumps_strict({k: v for k, v in obj.items() if not k.startswith("_")}))
+
+
+def diagnose_file(path: str, report_dir: str | None, model: str | None = None
+                  ) -> dict[str, Any]:
+    """``mrm-cosim diagnose`` of one file (on a worker); never raises for a bad file.
 
     Parameters
     ----------
     path
         Measurement file.
     report_dir
-        Folder for ``diagnosis.json`` and the report pictures (None: neither).
+        Folder for ``diagnosis.json`` and the report (None: neither).
+    model
+        Model file, or None for the reference arm.
 
     Returns
     -------
     dict
-        A row of the fleet table (:data:`COLUMNS`).
+        A row of the fleet table (:data:`DIAGNOSE_COLUMNS`).
     """
-    import json
-
-    from mrm_cosim.sweep.engine import _strict, _worker_name
-
     t0 = time.perf_counter()
-    row: dict[str, Any] = {"file": path, "status": "failed", "missing_effects": "",
-                           "explained_fraction": math.nan, "report": "", "error": "",
-                           "worker": _worker_name()}
+    row = _row(path, DIAGNOSE_COLUMNS)
     try:
         from mrm_cosim.diagnosis.diagnose import diagnose
-        from mrm_cosim.measurements import load_measurements
-        from mrm_cosim.params import ArmParams
+        from mrm_cosim.diagnosis.inputs import load_case
 
-        data = load_measurements(path)
-        h = float(data["time"][1] - data["time"][0])
-        arm = ArmParams(h_s=h) if abs(h - ArmParams().h_s) > 1e-12 else ArmParams()
-        res = diagnose(data, arm)
+        data, arm, eff = load_case(path, model)
+        res = diagnose(data, arm, eff)
         row["missing_effects"] = "+".join(res["missing_effects"])
         row["explained_fraction"] = float(res["fit"]["explained_by_missing_effects"])
         if report_dir:
-            d = Path(report_dir)
-            d.mkdir(parents=True, exist_ok=True)
-            (d / "diagnosis.json").write_text(json.dumps(
-                _strict({k: v for k, v in res.items() if not k.startswith("_")}),
-                indent=1, allow_nan=False, default=float) + "\n")
-            from mrm_cosim.diagnosis.compare import analyse
             from mrm_cosim.diagnosis.report import write_report
-            from mrm_cosim.diagnosis.verdict import Findings, fingerprint
-            from mrm_cosim.params import Effects
 
-            # the same report `mrm-cosim diagnose --report` writes, from results computed once
-            findings = Findings(source=path, fingerprint=fingerprint(path, arm, Effects()),
-                                analysis=analyse(data, arm, Effects()), diagnosis=res)
-            row["report"] = str(write_report(findings, d, data))
+            d = Path(report_dir)
+            _write_json(d / "diagnosis.json", res)
+            # the report `mrm-cosim diagnose --report` writes, from the results computed once
+            f = _findings(path, data, arm, eff, diagnosis=res)
+            row["report"] = str(write_report(f, d, data))
         row["status"] = "ok"
     except Exception as exc:  # noqa: BLE001 - a bad file is its row's error
         row["error"] = f"{type(exc).__name__}: {exc}"
@@ -115,54 +148,173 @@ def diagnose_file(path: str, report_dir: str | None) -> dict[str, Any]:
     return row
 
 
-def diagnose_fleet(patterns: list[str], out: str | Path, *, client=None,
-                   scheduler: str | None = None, workers: int | None = None,
-                   reports: bool = True, progress=None) -> list[dict[str, Any]]:
-    """Diagnose every file of ``patterns`` on Dask; write ``out/fleet.csv``.
+def improve_file(path: str, report_dir: str | None, model_out: str, add: Sequence[str],
+                 model: str | None = None) -> dict[str, Any]:
+    """``mrm-cosim improve --add ... --save-model`` of one file (on a worker); never raises
+    for a bad file.
+
+    Parameters
+    ----------
+    path
+        Measurement file.
+    report_dir
+        Folder for ``improve.json`` and the report (None: neither).
+    model_out
+        Where the fitted model file is written.
+    add
+        Effects to add and fit (names of :data:`mrm_cosim.params.EFFECT_NAMES`).
+    model
+        Model file to start from, or None for the reference arm.
+
+    Returns
+    -------
+    dict
+        A row of the fleet table (:data:`IMPROVE_COLUMNS`); ``parameters`` as ``name=value``
+        joined by ``;``.
+    """
+    t0 = time.perf_counter()
+    row = _row(path, IMPROVE_COLUMNS)
+    try:
+        from mrm_cosim.diagnosis.improve import fit_model, save_model
+        from mrm_cosim.diagnosis.inputs import load_case
+
+        data, arm, eff = load_case(path, model)
+        imp = fit_model(data, list(add), arm, eff)
+        row.update(effects="+".join(imp.effects), error_before=imp.error_before,
+                   error_after=imp.error_after, reduction=imp.reduction,
+                   parameters=";".join(f"{k}={v:.6g}" for k, v in imp.parameters.items()))
+        row["model"] = str(save_model(model_out, imp.arm, imp.model_effects))
+        if report_dir:
+            from mrm_cosim.diagnosis.report import write_report
+
+            d = Path(report_dir)
+            _write_json(d / "improve.json", imp.to_dict())
+            f = _findings(path, data, arm, eff, improvement=imp)
+            row["report"] = str(write_report(f, d, data))
+        row["status"] = "ok"
+    except Exception as exc:  # noqa: BLE001 - a bad file is its row's error
+        row["error"] = f"{type(exc).__name__}: {exc}"
+    finally:
+        row["task_time"] = time.perf_counter() - t0
+    return row
+
+
+@dataclass
+class FleetResult:
+    """What :func:`run_fleet` wrote."""
+
+    command: str
+    rows: list[dict[str, Any]]
+    table: Path  # fleet.csv
+    json: Path  # fleet.json
+    index: Path  # index.html
+
+    @property
+    def failed(self) -> int:
+        return sum(r["status"] != "ok" for r in self.rows)
+
+    def summary_lines(self) -> list[str]:
+        """A few lines for a terminal: files, failures, and what was found."""
+        ok = [r for r in self.rows if r["status"] == "ok"]
+        lines = [f"{len(self.rows)} files, {len(ok)} done, {self.failed} failed"]
+        if self.command == "diagnose":
+            counts: dict[str, int] = {}
+            for r in ok:
+                for e in (r["missing_effects"].split("+") if r["missing_effects"] else
+                          ["none"]):
+                    counts[e] = counts.get(e, 0) + 1
+            if counts:
+                lines.append("missing effects: " + ", ".join(
+                    f"{e} in {n}" for e, n in sorted(counts.items(), key=lambda kv: -kv[1])))
+        elif ok:
+            red = sorted(float(r["reduction"]) for r in ok)
+            lines.append(f"held-out error reduced by {red[len(red) // 2]:.1%} (median), "
+                         f"{red[0]:.1%} to {red[-1]:.1%}")
+        for r in self.rows:
+            if r["status"] != "ok":
+                lines.append(f"failed: {r['file']}: {r['error']}")
+        return lines
+
+
+def run_fleet(patterns: Sequence[str], out: str | Path, *, command: str = "diagnose",
+              add: Sequence[str] = (), model: str | Path | None = None, client=None,
+              scheduler: str | None = None, workers: int | None = None, reports: bool = True,
+              progress: Callable[[int, int], None] | None = None) -> FleetResult:
+    """Run ``diagnose`` or ``improve`` on every file of ``patterns`` on Dask.
 
     Parameters
     ----------
     patterns
         Folders, globs or files (:func:`fleet_files`).
     out
-        Output folder.
+        Output folder (see the module's docstring for what goes in it).
+    command
+        ``"diagnose"`` or ``"improve"``.
+    add
+        ``improve``: the effects to add and fit.
+    model
+        Model file every file is compared with (None: the reference arm).
     client, scheduler, workers
         As :meth:`mrm_cosim.sweep.engine.Sweep.run`.
     reports
-        Write each file's ``diagnosis.json`` and report under ``out/reports/``. The folders
-        must be reachable from the workers (a local cluster, or a shared file system).
+        Write each file's JSON and report under ``out/reports/``. The folders must be
+        reachable from the workers (a local cluster, or a shared file system).
     progress
         Called as ``progress(done, failed)``.
 
-    Returns
-    -------
-    list of dict
-        The rows, in file order.
+    Raises
+    ------
+    ValueError
+        Unknown command, no effect to add for ``improve``, an unknown effect, or a pattern
+        with no measurement file.
+    mrm_cosim.params.ParameterError
+        The model file is bad (checked before any task starts).
     """
     from distributed import as_completed
 
+    from mrm_cosim.diagnosis.inputs import load_model_or_reference
+    from mrm_cosim.params import EFFECT_NAMES
     from mrm_cosim.sweep.engine import open_client
 
+    if command not in ("diagnose", "improve"):
+        raise ValueError(f"unknown fleet command {command!r}; known: diagnose, improve")
+    if command == "improve":
+        bad = [e for e in add if e not in EFFECT_NAMES]
+        if bad or not add:
+            raise ValueError(f"improve: unknown effect(s) {', '.join(bad)}" if bad else
+                             "improve: name at least one effect to add")
     files = fleet_files(patterns)
+    model = str(Path(model).resolve()) if model is not None else None
+    load_model_or_reference(model)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     taken: set[str] = set()
-    jobs = [(str(f.resolve()), str((out / "reports" / _report_name(f, taken)).resolve())
-             if reports else None) for f in files]
+    jobs = []
+    for f in files:
+        name = _report_name(f, taken)
+        rep = str((out / "reports" / name).resolve()) if reports else None
+        if command == "diagnose":
+            jobs.append((str(f.resolve()), (diagnose_file, rep, model)))
+        else:
+            mod = str((out / "models" / f"{name}.toml").resolve())
+            jobs.append((str(f.resolve()), (improve_file, rep, mod, tuple(add), model)))
     own = client is None
     cluster = None
     if own:
         client, cluster = open_client(scheduler, workers)
     rows: dict[str, dict[str, Any]] = {}
     failed = 0
+    if progress:
+        progress(0, 0)  # the clock of the ETA starts here
     try:
-        futs = {client.submit(diagnose_file, p, r, pure=False): p for p, r in jobs}
+        futs = {client.submit(task[0], p, *task[1:], pure=False): p for p, task in jobs}
         for fut in as_completed(list(futs)):
             try:
                 row = fut.result()
             except Exception as exc:  # noqa: BLE001 - the engine gave up on this task
-                row = {"file": futs[fut], "status": "lost", "error": f"{type(exc).__name__}: "
-                       f"{exc}", "worker": "", "task_time": math.nan}
+                row = {"file": futs[fut], "status": "lost",
+                       "error": f"{type(exc).__name__}: {exc}", "worker": "",
+                       "task_time": math.nan}
             rows[futs[fut]] = row
             failed += row["status"] != "ok"
             if progress:
@@ -172,16 +324,19 @@ def diagnose_fleet(patterns: list[str], out: str | Path, *, client=None,
             client.close()
             if cluster is not None:
                 cluster.close()
-    ordered = [rows[p] for p, _ in jobs]
-    path = out / "fleet.csv"
-    tmp = path.with_name(path.name + ".part")
-    with tmp.open("w", newline="") as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(COLUMNS)
-        for r in ordered:
-            w.writerow([_cell(r.get(c)) for c in COLUMNS])
-    tmp.replace(path)
-    return ordered
+    columns = DIAGNOSE_COLUMNS if command == "diagnose" else IMPROVE_COLUMNS
+    ordered = [{c: rows[p].get(c, "") for c in columns} for p, _ in jobs]
+    table = _write_table(out / "fleet.csv", ordered, columns)
+    js = out / "fleet.json"
+    _write_json(js, {"command": command, "model": model, "effects": list(add),
+                     "rows": ordered})
+    index = _write_index(out / "index.html", command, ordered, columns, out)
+    return FleetResult(command, ordered, table, js, index)
+
+
+def diagnose_fleet(patterns: Sequence[str], out: str | Path, **kw: Any) -> list[dict[str, Any]]:
+    """:func:`run_fleet` of ``diagnose``; returns its rows."""
+    return run_fleet(patterns, out, command="diagnose", **kw).rows
 
 
 def _cell(v: Any) -> str:
@@ -190,3 +345,56 @@ def _cell(v: Any) -> str:
     if isinstance(v, float):
         return repr(v) if math.isfinite(v) else ""
     return str(v)
+
+
+def _write_table(path: Path, rows: list[dict[str, Any]], columns: Sequence[str]) -> Path:
+    tmp = path.with_name(path.name + ".part")
+    with tmp.open("w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(columns)
+        for r in rows:
+            w.writerow([_cell(r.get(c)) for c in columns])
+    tmp.replace(path)
+    return path
+
+
+def _write_index(path: Path, command: str, rows: list[dict[str, Any]],
+                 columns: Sequence[str], out: Path) -> Path:
+    """The fleet table as one HTML page; each file links to its report."""
+    from mrm_cosim.paths import atomic_write
+
+    shown = [c for c in columns if c not in ("report", "worker", "task_time")]
+
+    def cell(r: dict[str, Any], c: str) -> str:
+        v = r.get(c)
+        if c == "file":
+            text = html.escape(Path(str(v)).name)
+            if r.get("report"):
+                rel = os.path.relpath(str(r["report"]), out.resolve())
+                return f'<a href="{html.escape(rel)}">{text}</a>'
+            return text
+        if isinstance(v, float):
+            if not math.isfinite(v):
+                return ""
+            return f"{v:.1%}" if c in ("explained_fraction", "reduction") else f"{v:.4g}"
+        return html.escape(str(v or "")).replace("+", "+<wbr>").replace(";", ";<wbr>")
+
+    body = "\n".join(
+        "<tr" + (' class="bad"' if r["status"] != "ok" else "") + ">"
+        + "".join(f"<td>{cell(r, c)}</td>" for c in shown) + "</tr>" for r in rows)
+    head = "".join(f"<th>{html.escape(c.replace('_', ' '))}</th>" for c in shown)
+    n_bad = sum(r["status"] != "ok" for r in rows)
+    page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>mrm-cosim {command}: fleet</title>
+<style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}
+td,th{{border:1px solid #ccc;padding:4px 8px;text-align:left;vertical-align:top}}
+tr.bad td{{background:#fde8e8}}</style></head><body>
+<h1>mrm-cosim {command}: {len(rows)} files, {n_bad} failed</h1>
+<p>The same rows are in <a href="fleet.csv">fleet.csv</a> and <a href="fleet.json">fleet.json</a>.
+Each file's name links to its report.</p>
+<table><thead><tr>{head}</tr></thead><tbody>
+{body}
+</tbody></table></body></html>
+"""
+    atomic_write(path, page)
+    return path
