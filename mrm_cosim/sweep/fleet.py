@@ -82,20 +82,38 @@ def _report_name(path: Path, taken: set[str]) -> str:
     return name
 
 
-def _row(path: str, columns: Sequence[str]) -> dict[str, Any]:
+def _task(path: str, model: str | None, columns: Sequence[str],
+          work: Callable[..., None]) -> dict[str, Any]:
+    """A fleet row: load the file and the model, run ``work(row, data, arm, effects)``; any
+    failure becomes the row's error (a bad file must not stop the fleet)."""
+    from mrm_cosim.diagnosis.inputs import load_case
     from mrm_cosim.sweep.engine import _worker_name
 
+    t0 = time.perf_counter()
     row: dict[str, Any] = {c: "" for c in columns}
     row.update(file=path, status="failed", worker=_worker_name())
+    try:
+        work(row, *load_case(path, model))
+        row["status"] = "ok"
+    except Exception as exc:  # noqa: BLE001 - a bad file is its row's error
+        row["error"] = f"{type(exc).__name__}: {exc}"
+    finally:
+        row["task_time"] = time.perf_counter() - t0
     return row
 
 
-def _findings(path: str, data, arm, eff, **kw):
+def _report(row: dict[str, Any], folder: str, name: str, result: dict, path: str, data, arm,
+            eff, **findings: Any) -> None:
+    """The command's JSON and the report of one file, as the single-file command writes them."""
     from mrm_cosim.diagnosis.compare import analyse
+    from mrm_cosim.diagnosis.report import write_report
     from mrm_cosim.diagnosis.verdict import Findings, fingerprint
 
-    return Findings(source=path, fingerprint=fingerprint(path, arm, eff),
-                    analysis=analyse(data, arm, eff), **kw)
+    d = Path(folder)
+    _write_json(d / name, result)
+    f = Findings(source=path, fingerprint=fingerprint(path, arm, eff),
+                 analysis=analyse(data, arm, eff), **findings)
+    row["report"] = str(write_report(f, d, data))
 
 
 def _write_json(path: Path, obj: dict) -> None:
@@ -122,30 +140,18 @@ def diagnose_file(path: str, report_dir: str | None, model: str | None = None
     dict
         A row of the fleet table (:data:`DIAGNOSE_COLUMNS`).
     """
-    t0 = time.perf_counter()
-    row = _row(path, DIAGNOSE_COLUMNS)
-    try:
+    def work(row: dict[str, Any], data, arm, eff) -> None:
         from mrm_cosim.diagnosis.diagnose import diagnose
-        from mrm_cosim.diagnosis.inputs import load_case
 
-        data, arm, eff = load_case(path, model)
         res = diagnose(data, arm, eff)
         row["missing_effects"] = "+".join(res["missing_effects"])
         row["explained_fraction"] = float(res["fit"]["explained_by_missing_effects"])
         if report_dir:
-            from mrm_cosim.diagnosis.report import write_report
-
-            d = Path(report_dir)
-            _write_json(d / "diagnosis.json", res)
             # the report `mrm-cosim diagnose --report` writes, from the results computed once
-            f = _findings(path, data, arm, eff, diagnosis=res)
-            row["report"] = str(write_report(f, d, data))
-        row["status"] = "ok"
-    except Exception as exc:  # noqa: BLE001 - a bad file is its row's error
-        row["error"] = f"{type(exc).__name__}: {exc}"
-    finally:
-        row["task_time"] = time.perf_counter() - t0
-    return row
+            _report(row, report_dir, "diagnosis.json", res, path, data, arm, eff,
+                    diagnosis=res)
+
+    return _task(path, model, DIAGNOSE_COLUMNS, work)
 
 
 def improve_file(path: str, report_dir: str | None, model_out: str, add: Sequence[str],
@@ -172,31 +178,19 @@ def improve_file(path: str, report_dir: str | None, model_out: str, add: Sequenc
         A row of the fleet table (:data:`IMPROVE_COLUMNS`); ``parameters`` as ``name=value``
         joined by ``;``.
     """
-    t0 = time.perf_counter()
-    row = _row(path, IMPROVE_COLUMNS)
-    try:
+    def work(row: dict[str, Any], data, arm, eff) -> None:
         from mrm_cosim.diagnosis.improve import fit_model, save_model
-        from mrm_cosim.diagnosis.inputs import load_case
 
-        data, arm, eff = load_case(path, model)
         imp = fit_model(data, list(add), arm, eff)
         row.update(effects="+".join(imp.effects), error_before=imp.error_before,
                    error_after=imp.error_after, reduction=imp.reduction,
                    parameters=";".join(f"{k}={v:.6g}" for k, v in imp.parameters.items()))
         row["model"] = str(save_model(model_out, imp.arm, imp.model_effects))
         if report_dir:
-            from mrm_cosim.diagnosis.report import write_report
+            _report(row, report_dir, "improve.json", imp.to_dict(), path, data, arm, eff,
+                    improvement=imp)
 
-            d = Path(report_dir)
-            _write_json(d / "improve.json", imp.to_dict())
-            f = _findings(path, data, arm, eff, improvement=imp)
-            row["report"] = str(write_report(f, d, data))
-        row["status"] = "ok"
-    except Exception as exc:  # noqa: BLE001 - a bad file is its row's error
-        row["error"] = f"{type(exc).__name__}: {exc}"
-    finally:
-        row["task_time"] = time.perf_counter() - t0
-    return row
+    return _task(path, model, IMPROVE_COLUMNS, work)
 
 
 @dataclass
