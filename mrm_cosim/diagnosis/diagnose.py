@@ -192,41 +192,6 @@ def _test(pr: Prepared, x0: np.ndarray, cols: np.ndarray, n_tests: int):
     return f, p_adj, frac, beta[x0.shape[1]:], rss1
 
 
-def hac_test(pr: Prepared, x0: np.ndarray, cols: np.ndarray, n_tests: int,
-             bandwidth: int | None = None) -> tuple[float, float]:
-    """Wald test of ``cols`` given ``x0`` with a Newey-West (HAC) covariance.
-
-    The added columns and the residual are both partialled on ``x0`` (Frisch-Waugh); the
-    long-run covariance of their products is summed over lags up to ``bandwidth`` decimated
-    samples (default: one second) with Bartlett weights, within each channel. Returns the
-    statistic and its Bonferroni-corrected chi-square p-value.
-    """
-    b0, *_ = np.linalg.lstsq(x0, np.hstack([pr.y[:, None], cols]), rcond=None)
-    resid = np.hstack([pr.y[:, None], cols]) - x0 @ b0
-    e0, g = resid[:, 0], resid[:, 1:]
-    beta, *_ = np.linalg.lstsq(g, e0, rcond=None)
-    e = e0 - g @ beta
-    n = pr.n // 6
-    lag = bandwidth or max(1, int(round(1.0 / (pr.h * DECIMATE))))
-    m = g.shape[1]
-    s = np.zeros((m, m))
-    for c in range(6):
-        u = g[c * n:(c + 1) * n] * e[c * n:(c + 1) * n, None]
-        s += u.T @ u
-        for k in range(1, min(lag, n - 1) + 1):
-            w = 1.0 - k / (lag + 1.0)
-            a = u[k:].T @ u[:-k]
-            s += w * (a + a.T)
-    ginv = np.linalg.pinv(g.T @ g)
-    v = ginv @ s @ ginv
-    try:
-        stat = float(beta @ np.linalg.solve(v, beta))
-    except np.linalg.LinAlgError:
-        stat = 0.0
-    p = float(stats.chi2.sf(stat, m))
-    return stat, min(1.0, p * n_tests)
-
-
 def _best_variant(pr: Prepared, name: str, x0: np.ndarray, n_tests: int):
     best = None
     for v, cols in pr.variants[name]:
