@@ -7,6 +7,12 @@ Both hosts step Jacobi-style (every instance steps from the values of the previo
 communication point), like our master with ``algorithm = "jacobi"``. The rows written are
 those at the communication points ``1..n`` (after each step); row 0 is not observable the same
 way in both.
+
+:func:`fmpy_container` and :func:`fmutool_container` pack a whole scenario into one container
+FMU (fmpy's ``container_fmu``, fmu-manipulation-toolbox's ``fmucontainer``): the recorded
+variables are its outputs (named as the SSP export's system connectors, ``instance_variable``)
+and the scenario's parameters its start values. Both containers step Jacobi-style at the
+scenario's step, like our master; docs/fmi_tools.md has the recipes and what was measured.
 """
 
 from __future__ import annotations
@@ -17,11 +23,23 @@ import shutil
 import sys
 import tempfile
 import time
+import zipfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mrm_cosim.cosim.ssp import _EXTRACTED, _cleanup, drop_system_connections, extract_ssp, load_ssp
+from mrm_cosim.cosim.ssp import (
+    _EXTRACTED,
+    _cleanup,
+    drop_system_connections,
+    extract_ssp,
+    load_ssp,
+    system_connector,
+)
+
+if TYPE_CHECKING:
+    from mrm_cosim.cosim.scenario import Scenario
 
 
 def _component_only_copy(ssp: str | Path) -> Path:
@@ -114,6 +132,218 @@ def run_ecos(ssp: str | Path, stop_time: float | None = None, *,
     sim.free()
     t = sc.start_time + sc.step * np.arange(1, n + 1)
     return t, {c: data[:, j] for j, c in enumerate(cols)}, wall
+
+
+
+# ------------------------------------------------------------------ container FMUs
+
+
+def _container_problems(sc: Scenario) -> list[str]:
+    """What a fixed-step Jacobi container cannot reproduce of ``sc``."""
+    problems = []
+    if sc.algorithm != "jacobi":
+        problems.append(f"algorithm = {sc.algorithm!r}: the container FMUs step Jacobi-style "
+                        "only (use algorithm = \"jacobi\")")
+    for name, c in sc.components.items():
+        if c.every != 1:
+            problems.append(f"component {name}: every = {c.every}: a container steps every "
+                            "component at every communication point")
+    if sc.start_time != 0.0:
+        problems.append(f"start_time = {sc.start_time!r}: the host sets a container's start "
+                        "time; export the scenario with start_time = 0")
+    return problems
+
+
+def _start_text(value: float | int | bool, fmi_type: str) -> str:
+    """A scenario value as the start attribute of an FMI 2 variable of ``fmi_type``."""
+    if fmi_type == "Boolean":
+        return "true" if value else "false"
+    if fmi_type == "Integer":
+        return str(int(value))
+    return repr(float(value))
+
+
+def _check_container(sc: Scenario) -> None:
+    from mrm_cosim.cosim.scenario import ScenarioError, check_wiring
+
+    check_wiring(sc)  # every instance, variable and parameter exists (raises otherwise)
+    problems = _container_problems(sc)
+    if problems:
+        raise ScenarioError(sc.source, problems)
+
+
+def fmpy_container(sc: Scenario, path: str | Path) -> Path:
+    """Write the whole scenario ``sc`` as one container FMU made with fmpy's
+    ``fmpy.container_fmu`` (fmpy 0.3.32; its binary runs the components); returns ``path``.
+
+    The container's outputs are the recorded variables, named ``instance_variable``
+    (:func:`~mrm_cosim.cosim.ssp.system_connector`); every value the scenario gives a
+    component (a parameter, or an input held constant) is a container parameter
+    ``instance_name`` whose start value is the scenario's. The container steps every component
+    from the values of the previous communication point at ``sc.step``: our Jacobi master
+    (docs/fmi_tools.md, measured equal to the last bit on the smoke scenario).
+
+    Three things in fmpy 0.3.32's ``create_container_fmu`` are worked around here:
+
+    1. it starts with ``shutil.rmtree`` of its work folder, so that folder must exist (and is
+       wiped): a fresh temporary folder is given;
+    2. it writes each connection's ``variableType`` as the FMI 2 type name (``"Real"``),
+       which its own binary refuses when the FMU is instantiated ("unknown variant `Real`,
+       expected one of `Float32`, `Float64`, ..."): the names are mapped as it maps those of
+       the variables (``Real`` -> ``Float64``, ``Integer`` -> ``Int32``);
+    3. it zips the work folder into an archive inside that same folder, so the FMU holds a
+       stray ``Container.zip``: the FMU is packed again without it.
+
+    Raises :class:`~mrm_cosim.cosim.scenario.ScenarioError` for what a container cannot
+    reproduce (Gauss-Seidel order, a component stepping every n-th point, a start time other
+    than 0)."""
+    from fmpy import read_model_description
+    from fmpy.container_fmu.cli import create_container_fmu
+    from fmpy.container_fmu.config import Component, Configuration, Connection
+    from fmpy.model_description import (
+        CoSimulation,
+        DefaultExperiment,
+        ModelDescription,
+        ModelVariable,
+        Unknown,
+    )
+
+    _check_container(sc)
+    path = Path(path)
+    comps, variables = {}, {}
+    for name, c in sc.components.items():
+        md = read_model_description(str(c.fmu))
+        variables[name] = {v.name: v for v in md.modelVariables}
+        comps[name] = Component(name=name, filename=Path(c.fmu), modelDescription=md)
+    connections = [Connection(comps[c.src], [variables[c.src][c.out]], comps[c.dst],
+                              [variables[c.dst][c.inp]]) for c in sc.connections]
+    container_vars = [ModelVariable(type="Real", variability="continuous",
+                                    causality="independent", name="time")]
+    mappings = {}
+    outputs = []
+    for inst, var in sc.record:
+        v = variables[inst][var]
+        cv = ModelVariable(type=v.type, variability=v.variability, causality="output",
+                           initial="calculated", name=system_connector(inst, var),
+                           description=v.description)
+        container_vars.append(cv)
+        outputs.append(Unknown(variable=cv))
+        mappings[cv] = [(comps[inst], v)]
+    for name, c in sc.components.items():
+        for pname, value in c.parameters.items():
+            v = variables[name][pname]
+            cv = ModelVariable(type=v.type, variability="fixed", causality="parameter",
+                               initial="exact", name=f"{name}_{pname}",
+                               start=_start_text(value, v.type), description=v.description)
+            container_vars.append(cv)
+            mappings[cv] = [(comps[name], v)]
+    md = ModelDescription(
+        fmiVersion="2.0", modelName=sc.name, instantiationToken="",
+        description=sc.description or None,
+        defaultExperiment=DefaultExperiment(startTime="0", stopTime=repr(sc.stop_time),
+                                            stepSize=repr(sc.step)),
+        coSimulation=CoSimulation(fixedInternalStepSize=sc.step),
+        modelVariables=container_vars,
+        # the model structure fmpy leaves to the caller: FMI 2 section 2.2.8 lists every
+        # output (and, as they are calculated, as initial unknowns)
+        outputs=outputs, initialUnknowns=list(outputs))
+    config = Configuration(parallelDoStep=False, modelDescription=md,
+                           components=list(comps.values()), connections=connections,
+                           variableMappings=mappings)
+    with tempfile.TemporaryDirectory(prefix="mrm-container-") as tmp:
+        work = Path(tmp) / "container"
+        work.mkdir()  # (1) create_container_fmu removes and recreates it
+        raw = Path(tmp) / "raw.fmu"
+        create_container_fmu(config, work, raw)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        part = path.with_name(path.name + ".part")
+        try:
+            with zipfile.ZipFile(raw) as zin, zipfile.ZipFile(part, "w",
+                                                             zipfile.ZIP_DEFLATED) as zout:
+                for info in zin.infolist():
+                    if info.filename == "Container.zip":  # (3) the stray self-archive
+                        continue
+                    data = zin.read(info.filename)
+                    if info.filename == "resources/container.json":
+                        conf = json.loads(data)
+                        for con in conf["connections"]:  # (2) the binary's type names
+                            con["variableType"] = {"Real": "Float64", "Integer": "Int32"}.get(
+                                con["variableType"], con["variableType"])
+                        data = json.dumps(conf, indent=4).encode()
+                    zout.writestr(info, data)
+            part.replace(path)
+        except BaseException:
+            part.unlink(missing_ok=True)
+            raise
+    return path
+
+
+def container_description(sc: Scenario) -> dict:
+    """fmu-manipulation-toolbox's JSON container description of ``sc`` (its ``fmucontainer
+    -container FILE.json``): one embedded FMU per instance (``instance.fmu``, its file under
+    ``path``), the connections as links, the recorded variables as outputs named
+    ``instance_variable``, the scenario's values as start values, no automatic wiring, Jacobi
+    stepping (``sequential = false``) at the scenario's step. The FMU files are named by their
+    base names: :func:`write_container_description` puts them next to the description."""
+    _check_container(sc)
+    from mrm_cosim.cosim.scenario import check_wiring
+
+    infos = check_wiring(sc)
+    emb = {name: f"{name}.fmu" for name in sc.components}
+    return {
+        "name": f"{sc.name}.fmu",
+        "step_size": sc.step,
+        "mt": False,
+        "sequential": False,
+        "auto_link": False,
+        "auto_input": False,
+        "auto_output": False,
+        "auto_parameter": False,
+        "auto_local": False,
+        "fmu": [emb[name] for name in sc.components],
+        "path": {emb[name]: Path(c.fmu).name for name, c in sc.components.items()},
+        "link": [[emb[c.src], c.out, emb[c.dst], c.inp] for c in sc.connections],
+        "output": [[emb[inst], var, system_connector(inst, var)] for inst, var in sc.record],
+        "start": [[emb[name], pname, _start_text(v, infos[name].variables[pname].type)]
+                  for name, c in sc.components.items() for pname, v in c.parameters.items()],
+    }
+
+
+def write_container_description(sc: Scenario, folder: str | Path) -> Path:
+    """Write :func:`container_description` as ``folder/<scenario name>.json`` with copies of
+    the scenario's FMU files beside it; returns the JSON's path. Then ``fmucontainer
+    -container NAME.json -fmu-directory FOLDER`` builds ``FOLDER/NAME.fmu``."""
+    desc = container_description(sc)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    sources = {Path(c.fmu).resolve() for c in sc.components.values()}
+    names = {}
+    for src in sources:
+        if names.setdefault(src.name, src) != src:
+            from mrm_cosim.cosim.scenario import ScenarioError
+
+            raise ScenarioError(sc.source, [f"two different FMU files are named {src.name} "
+                                            f"({names[src.name]} and {src}): rename one"])
+    for src in sources:
+        if src.parent != folder.resolve():
+            shutil.copyfile(src, folder / src.name)
+    out = folder / f"{sc.name}.json"
+    out.write_text(json.dumps(desc, indent=2) + "\n", encoding="utf-8")
+    return out
+
+
+def fmutool_container(sc: Scenario, path: str | Path) -> Path:
+    """Build the container FMU of :func:`container_description` with fmu-manipulation-toolbox
+    (its Python API, what ``fmucontainer`` runs) and write it at ``path``; returns ``path``."""
+    from fmu_manipulation_toolbox.assembly import Assembly
+
+    path = Path(path)
+    with tempfile.TemporaryDirectory(prefix="mrm-fmutool-") as tmp:
+        desc = write_container_description(sc, tmp)
+        Assembly(desc.name, fmu_directory=Path(tmp)).make_fmu()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(Path(tmp) / f"{sc.name}.fmu", path)
+    return path
 
 
 def main(argv: list[str] | None = None) -> int:
