@@ -197,8 +197,14 @@ def fmpy_container(sc: Scenario, path: str | Path) -> Path:
     Raises :class:`~mrm_cosim.cosim.scenario.ScenarioError` for what a container cannot
     reproduce (Gauss-Seidel order, a component stepping every n-th point, a start time other
     than 0)."""
+    import fmpy
     from fmpy import read_model_description
-    from fmpy.container_fmu.cli import create_container_fmu
+
+    try:
+        from fmpy.container_fmu.cli import create_container_fmu
+    except ImportError:
+        raise ImportError(f"fmpy_container needs fmpy's container_fmu (fmpy 0.3.32 has it), "
+                          f"this is fmpy {fmpy.__version__}: pip install 'fmpy>=0.3.32'") from None
     from fmpy.container_fmu.config import Component, Configuration, Connection
     from fmpy.model_description import (
         CoSimulation,
