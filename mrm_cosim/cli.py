@@ -1,6 +1,7 @@
 """mrm-cosim: co-simulate a harmonic-drive robot arm, and compare the model with measurements.
 
-Commands: ``build`` the FMUs, ``run`` a scenario, ``export-ssp`` it for other FMI tools,
+Commands: ``build`` the FMUs, ``run`` a scenario, ``export-ssp`` it for other FMI tools (or
+``export-container`` it as one FMU),
 ``figures`` of the paper's experiment, ``synth`` a measurement file, ``replay`` one, and
 ``compare``, ``diagnose``, ``improve`` the model against one. ``mrm-cosim COMMAND --help`` shows
 a command's options. The README is the guide; docs/measurements.md gives the file format.
@@ -172,6 +173,30 @@ def cmd_export_ssp(args: argparse.Namespace) -> int:
         path = export_ssp(sc, args.output, algorithm=args.algorithm, stop_time=args.stop_time,
                           system_outputs=not args.libcosim)
     except ScenarioError as exc:
+        raise UserError(str(exc)) from None
+    print(path)
+    return 0
+
+
+def cmd_export_container(args: argparse.Namespace) -> int:
+    """Write a whole scenario as one container FMU (fmpy's or fmu-manipulation-toolbox's)."""
+    from dataclasses import replace
+
+    from mrm_cosim.cosim import ScenarioError
+    from mrm_cosim.cosim.hosts import fmpy_container, fmutool_container
+    from mrm_cosim.cosim.scenario import check_stop_time
+
+    _out(args.output, "file", "-o", args.scenario)
+    sc = _load(args)
+    try:
+        if args.stop_time is not None:
+            problems = check_stop_time(sc.start_time, args.stop_time, sc.step)
+            if problems:
+                raise ScenarioError(sc.source, problems)
+            sc = replace(sc, stop_time=args.stop_time)
+        build = fmpy_container if args.tool == "fmpy" else fmutool_container
+        path = build(sc, args.output, algorithm=args.algorithm)
+    except (ScenarioError, ImportError) as exc:  # ImportError: the tool is not installed
         raise UserError(str(exc)) from None
     print(path)
     return 0
@@ -531,6 +556,22 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--build", action="store_true",
                    help="build the project's FMUs the scenario needs if they are missing")
     e.set_defaults(func=cmd_export_ssp)
+    ec = sub.add_parser("export-container",
+                        help="write a scenario as one container FMU (docs/fmi_tools.md)")
+    ec.add_argument("scenario", help="scenario file (scenarios/*.toml)")
+    ec.add_argument("-o", "--output", required=True, help="FMU to write (FILE.fmu)")
+    ec.add_argument("--tool", choices=["fmpy", "fmu-manipulation-toolbox"], default="fmpy",
+                    help="container maker: fmpy's container_fmu (Jacobi only) or "
+                         "fmu-manipulation-toolbox's fmucontainer (Jacobi or Gauss-Seidel)")
+    ec.add_argument("--algorithm", choices=["jacobi", "gauss-seidel"], default=None,
+                    help="stepping order (default: the scenario's)")
+    ec.add_argument("--stop-time", type=float, default=None,
+                    help="the container's default stop time (s)")
+    ec.add_argument("--fmu-dir", default=None,
+                    help="folder with the project's FMUs (instead of the scenario's paths)")
+    ec.add_argument("--build", action="store_true",
+                    help="build the project's FMUs the scenario needs if they are missing")
+    ec.set_defaults(func=cmd_export_container)
     sw = sub.add_parser("sweep", help="run a scenario over sampled parameters (Dask)")
     sw.add_argument("scenario", help="scenario file (scenarios/*.toml)")
     sw.add_argument("--vary", action="append", default=[], metavar="INST.PARAM=DIST",

@@ -50,6 +50,11 @@ def _check_compliant(fmu: Path) -> None:
     assert "No semantic error against the FMI-2 standard." in out, out
 
 
+def _cli(*args: str | Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mrm_cosim.cli", *map(str, args)],
+                          capture_output=True, text=True, timeout=300)
+
+
 def _equals_master(fmu: Path, sc, ours) -> dict[str, float]:
     """Simulate the container with fmpy at the scenario's step; the largest difference of each
     recorded variable from our Jacobi master, relative to the variable's range. The rows are
@@ -128,21 +133,47 @@ def test_fmpy_container_equals_master(smoke, ours, tmp_path):
     _check_compliant(fmu)
 
 
+def test_gauss_seidel_container_from_the_command_line_equals_master(smoke, fmu_dir,
+                                                                    tmp_path):
+    """``mrm-cosim export-container --tool fmu-manipulation-toolbox --algorithm gauss-seidel``:
+    the toolbox's sequential mode, the FMUs in our master's order, each stepping from the
+    latest values: equal to our Gauss-Seidel master."""
+    out = tmp_path / "gs.fmu"
+    r = _cli("export-container", REPO / "scenarios" / "smoke.toml", "-o", out, "--fmu-dir",
+             fmu_dir, "--tool", "fmu-manipulation-toolbox", "--algorithm", "gauss-seidel")
+    assert r.returncode == 0 and r.stdout.strip() == str(out), r.stdout + r.stderr
+    gs = Master(smoke, algorithm="gauss-seidel")
+    desc = container_description(smoke, algorithm="gauss-seidel")
+    assert desc["sequential"] and desc["fmu"] == [f"{n}.fmu" for n in gs.order]
+    worst = _equals_master(out, smoke, gs.run())
+    assert max(worst.values()) <= TOL, worst
+
+
 @pytest.mark.parametrize("build", [fmpy_container, container_description])
 def test_containers_refuse_what_they_cannot_reproduce(build, smoke, tmp_path):
-    """A container steps every component at every point, Jacobi-style, from time 0: a
-    Gauss-Seidel scenario, a decimated component or another start time is refused, all
-    problems at once, before anything is written."""
+    """A container steps every component at every point from time 0, fmpy's Jacobi-style
+    only: a decimated component or another start time is refused (fmpy's: also Gauss-Seidel),
+    all problems at once, before anything is written."""
     comps = dict(smoke.components)
     comps["estimator_1"] = replace(comps["estimator_1"], every=2)
     sc = replace(smoke, algorithm="gauss-seidel", components=comps)
     args = (sc, tmp_path / "x.fmu") if build is fmpy_container else (sc,)
-    with pytest.raises(ScenarioError, match=r"2 problems.*Jacobi-style only.*"
-                                            r"estimator_1: every = 2"):
+    match = (r"2 problems.*Jacobi-style only.*estimator_1: every = 2" if build is fmpy_container
+             else r"1 problem.*estimator_1: every = 2")
+    with pytest.raises(ScenarioError, match=match):
         build(*args)
     assert not list(tmp_path.iterdir())
     with pytest.raises(ScenarioError, match="start_time = 0.5"):
         build(*((replace(smoke, start_time=0.5, stop_time=1.5),) + args[1:]))
+
+
+def test_cli_refuses_a_gauss_seidel_fmpy_container(fmu_dir, tmp_path):
+    out = tmp_path / "x.fmu"
+    r = _cli("export-container", REPO / "scenarios" / "smoke.toml", "-o", out, "--fmu-dir",
+             fmu_dir, "--tool", "fmpy", "--algorithm", "gauss-seidel")
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "fmpy's container FMU steps Jacobi-style only" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not out.exists()
 
 
 # cofmupy 1.0.0 (wrappers.Fmu2Handler) sets every value with fmi2SetReal, Integer parameters

@@ -11,9 +11,10 @@ way in both.
 :func:`fmpy_container` and :func:`fmutool_container` pack a whole scenario into one container
 FMU (fmpy's ``container_fmu``, fmu-manipulation-toolbox's ``fmucontainer``): the recorded
 variables are its outputs (named as the SSP export's system connectors, ``instance_variable``)
-and the scenario's parameters its start values. Both containers step Jacobi-style at the
-scenario's step, like our master; docs/fmi_tools.md has the recipes and what was measured.
-"""
+and the scenario's parameters its start values. Both step Jacobi-style at the scenario's step,
+fmu-manipulation-toolbox's also Gauss-Seidel in our master's order; both equal our master with
+the same algorithm. docs/fmi_tools.md has the recipes and what was measured
+(``mrm-cosim export-container`` on the command line)."""
 
 from __future__ import annotations
 
@@ -138,12 +139,16 @@ def run_ecos(ssp: str | Path, stop_time: float | None = None, *,
 # ------------------------------------------------------------------ container FMUs
 
 
-def _container_problems(sc: Scenario) -> list[str]:
-    """What a fixed-step Jacobi container cannot reproduce of ``sc``."""
+def _container_problems(sc: Scenario, algorithm: str, gauss_seidel: bool) -> list[str]:
+    """What a fixed-step container cannot reproduce of ``sc`` run with ``algorithm``
+    (``gauss_seidel``: the container can step in a given order)."""
     problems = []
-    if sc.algorithm != "jacobi":
-        problems.append(f"algorithm = {sc.algorithm!r}: the container FMUs step Jacobi-style "
-                        "only (use algorithm = \"jacobi\")")
+    if algorithm not in ("jacobi", "gauss-seidel"):
+        problems.append(f"algorithm = {algorithm!r}: not 'jacobi' or 'gauss-seidel'")
+    elif algorithm != "jacobi" and not gauss_seidel:
+        problems.append(f"algorithm = {algorithm!r}: fmpy's container FMU steps Jacobi-style "
+                        "only (use algorithm = \"jacobi\", or fmu-manipulation-toolbox's "
+                        "container)")
     for name, c in sc.components.items():
         if c.every != 1:
             problems.append(f"component {name}: every = {c.every}: a container steps every "
@@ -163,16 +168,18 @@ def _start_text(value: float | int | bool, fmi_type: str) -> str:
     return repr(float(value))
 
 
-def _check_container(sc: Scenario) -> None:
+def _check_container(sc: Scenario, algorithm: str, gauss_seidel: bool) -> dict:
+    """Raise a ScenarioError naming everything the container cannot do; the FMU infos."""
     from mrm_cosim.cosim.scenario import ScenarioError, check_wiring
 
-    check_wiring(sc)  # every instance, variable and parameter exists (raises otherwise)
-    problems = _container_problems(sc)
+    infos = check_wiring(sc)  # every instance, variable and parameter exists (else raises)
+    problems = _container_problems(sc, algorithm, gauss_seidel)
     if problems:
         raise ScenarioError(sc.source, problems)
+    return infos
 
 
-def fmpy_container(sc: Scenario, path: str | Path) -> Path:
+def fmpy_container(sc: Scenario, path: str | Path, *, algorithm: str | None = None) -> Path:
     """Write the whole scenario ``sc`` as one container FMU made with fmpy's
     ``fmpy.container_fmu`` (fmpy 0.3.32; its binary runs the components); returns ``path``.
 
@@ -194,9 +201,9 @@ def fmpy_container(sc: Scenario, path: str | Path) -> Path:
     3. it zips the work folder into an archive inside that same folder, so the FMU holds a
        stray ``Container.zip``: the FMU is packed again without it.
 
-    Raises :class:`~mrm_cosim.cosim.scenario.ScenarioError` for what a container cannot
-    reproduce (Gauss-Seidel order, a component stepping every n-th point, a start time other
-    than 0)."""
+    Raises :class:`~mrm_cosim.cosim.scenario.ScenarioError` for what this container cannot
+    reproduce (``algorithm``, default the scenario's, other than Jacobi; a component stepping
+    every n-th point; a start time other than 0)."""
     import fmpy
     from fmpy import read_model_description
 
@@ -214,7 +221,7 @@ def fmpy_container(sc: Scenario, path: str | Path) -> Path:
         Unknown,
     )
 
-    _check_container(sc)
+    _check_container(sc, algorithm or sc.algorithm, gauss_seidel=False)
     path = Path(path)
     comps, variables = {}, {}
     for name, c in sc.components.items():
@@ -284,29 +291,42 @@ def fmpy_container(sc: Scenario, path: str | Path) -> Path:
     return path
 
 
-def container_description(sc: Scenario) -> dict:
+def container_description(sc: Scenario, *, algorithm: str | None = None) -> dict:
     """fmu-manipulation-toolbox's JSON container description of ``sc`` (its ``fmucontainer
     -container FILE.json``): one embedded FMU per instance (``instance.fmu``, its file under
     ``path``), the connections as links, the recorded variables as outputs named
-    ``instance_variable``, the scenario's values as start values, no automatic wiring, Jacobi
-    stepping (``sequential = false``) at the scenario's step. The FMU files are named by their
-    base names: :func:`write_container_description` puts them next to the description."""
-    _check_container(sc)
-    from mrm_cosim.cosim.scenario import check_wiring
+    ``instance_variable``, the scenario's values as start values, no automatic wiring, at the
+    scenario's step.
 
-    infos = check_wiring(sc)
+    ``algorithm`` (default the scenario's): ``"jacobi"`` steps every FMU from the values of the
+    previous point (``sequential = false``); ``"gauss-seidel"`` steps them one after the other
+    in our master's order (the scenario's ``order``, else
+    :func:`~mrm_cosim.cosim.master.gauss_seidel_order`), each from the latest values
+    (``sequential = true``, the FMUs listed in that order). Both measured equal to our master
+    with the same algorithm (docs/fmi_tools.md). The FMU files are named by their base names:
+    :func:`write_container_description` puts them next to the description."""
+    from collections import Counter
+
+    from mrm_cosim.cosim.master import gauss_seidel_order
+
+    algorithm = algorithm or sc.algorithm
+    infos = _check_container(sc, algorithm, gauss_seidel=True)
     emb = {name: f"{name}.fmu" for name in sc.components}
+    order = list(sc.components)
+    if algorithm == "gauss-seidel":
+        order = list(sc.order) if sc.order else gauss_seidel_order(
+            order, Counter((c.src, c.dst) for c in sc.connections))
     return {
         "name": f"{sc.name}.fmu",
         "step_size": sc.step,
         "mt": False,
-        "sequential": False,
+        "sequential": algorithm == "gauss-seidel",
         "auto_link": False,
         "auto_input": False,
         "auto_output": False,
         "auto_parameter": False,
         "auto_local": False,
-        "fmu": [emb[name] for name in sc.components],
+        "fmu": [emb[name] for name in order],
         "path": {emb[name]: Path(c.fmu).name for name, c in sc.components.items()},
         "link": [[emb[c.src], c.out, emb[c.dst], c.inp] for c in sc.connections],
         "output": [[emb[inst], var, system_connector(inst, var)] for inst, var in sc.record],
@@ -315,11 +335,12 @@ def container_description(sc: Scenario) -> dict:
     }
 
 
-def write_container_description(sc: Scenario, folder: str | Path) -> Path:
+def write_container_description(sc: Scenario, folder: str | Path, *,
+                                algorithm: str | None = None) -> Path:
     """Write :func:`container_description` as ``folder/<scenario name>.json`` with copies of
     the scenario's FMU files beside it; returns the JSON's path. Then ``fmucontainer
     -container NAME.json -fmu-directory FOLDER`` builds ``FOLDER/NAME.fmu``."""
-    desc = container_description(sc)
+    desc = container_description(sc, algorithm=algorithm)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     sources = {Path(c.fmu).resolve() for c in sc.components.values()}
@@ -338,14 +359,18 @@ def write_container_description(sc: Scenario, folder: str | Path) -> Path:
     return out
 
 
-def fmutool_container(sc: Scenario, path: str | Path) -> Path:
+def fmutool_container(sc: Scenario, path: str | Path, *, algorithm: str | None = None) -> Path:
     """Build the container FMU of :func:`container_description` with fmu-manipulation-toolbox
     (its Python API, what ``fmucontainer`` runs) and write it at ``path``; returns ``path``."""
-    from fmu_manipulation_toolbox.assembly import Assembly
+    try:
+        from fmu_manipulation_toolbox.assembly import Assembly
+    except ImportError:
+        raise ImportError("fmutool_container needs fmu-manipulation-toolbox: pip install "
+                          "'fmu-manipulation-toolbox>=2.0'") from None
 
     path = Path(path)
     with tempfile.TemporaryDirectory(prefix="mrm-fmutool-") as tmp:
-        desc = write_container_description(sc, tmp)
+        desc = write_container_description(sc, tmp, algorithm=algorithm)
         Assembly(desc.name, fmu_directory=Path(tmp)).make_fmu()
         path.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(Path(tmp) / f"{sc.name}.fmu", path)
