@@ -98,6 +98,23 @@ def test_fmutool_container_from_the_generated_description_equals_master(smoke, o
     _check_compliant(fmu)
 
 
+def test_fmutool_container_of_the_exported_ssp_alone_equals_master(smoke, ours, tmp_path):
+    """``fmucontainer -container smoke.ssp:0.001`` on the archive ``export-ssp`` writes: the
+    toolbox ignores SSP parameter bindings and reads only System, Component and Connection,
+    so this needs the system-level output connectors and the per-instance FMUs that start
+    from the scenario's parameters (issue 15.2). It also ignores the OSP step annotation
+    (without ``:STEP`` it takes 0.1 s)."""
+    from mrm_cosim.cosim.ssp import export_ssp
+
+    export_ssp(smoke, tmp_path / "smoke.ssp")
+    r = subprocess.run([sys.executable, "-m", "fmu_manipulation_toolbox.cli.fmucontainer",
+                        "-container", f"smoke.ssp:{smoke.step!r}", "-fmu-directory",
+                        str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and (tmp_path / "smoke.fmu").is_file(), r.stdout + r.stderr
+    worst = _equals_master(tmp_path / "smoke.fmu", smoke, ours)
+    assert max(worst.values()) <= TOL, worst
+
+
 def test_fmutool_container_api_builds_the_same_container(smoke, tmp_path):
     """:func:`fmutool_container` (the Python API) builds what the CLI recipe builds: the same
     runtime configuration (``resources/container.txt``) and variables."""
