@@ -184,6 +184,32 @@ def test_containers_refuse_what_they_cannot_reproduce(build, smoke, tmp_path):
         build(*((replace(smoke, start_time=0.5, stop_time=1.5),) + args[1:]))
 
 
+@pytest.mark.parametrize("build", [fmpy_container, container_description])
+def test_containers_refuse_clashing_file_and_variable_names(build, smoke, tmp_path):
+    """Embedded FMUs are stored by file name and the container's variables under flattened
+    names (``instance_variable``): two different files of one name, or one name twice, would
+    silently overwrite each other."""
+    import shutil
+
+    other = tmp_path / "other"
+    other.mkdir()
+    fmu = shutil.copy(smoke.components["controller_2"].fmu, other)
+    comps = dict(smoke.components)
+    comps["controller_2"] = replace(comps["controller_2"], fmu=Path(fmu))
+    # an input held at a value (a container parameter plant_tau_cmd_1) and recorded (a
+    # container output plant_tau_cmd_1)
+    comps["plant"] = replace(comps["plant"], parameters={**comps["plant"].parameters,
+                                                         "tau_cmd_1": 0.0})
+    sc = replace(smoke, components=comps, record=[*smoke.record, ("plant", "tau_cmd_1")],
+                 connections=[c for c in smoke.connections if c.inp != "tau_cmd_1"])
+    args = (sc, tmp_path / "x.fmu") if build is fmpy_container else (sc,)
+    with pytest.raises(ScenarioError, match=r"2 problems.*two different FMU files are named "
+                                            r"DecentralizedController.fmu.*"
+                                            r"occur twice: plant_tau_cmd_1"):
+        build(*args)
+    assert not (tmp_path / "x.fmu").exists()
+
+
 def test_cli_refuses_a_gauss_seidel_fmpy_container(fmu_dir, tmp_path):
     out = tmp_path / "x.fmu"
     r = _cli("export-container", REPO / "scenarios" / "smoke.toml", "-o", out, "--fmu-dir",

@@ -156,6 +156,20 @@ def _container_problems(sc: Scenario, algorithm: str, gauss_seidel: bool) -> lis
     if sc.start_time != 0.0:
         problems.append(f"start_time = {sc.start_time!r}: the host sets a container's start "
                         "time; export the scenario with start_time = 0")
+    # the embedded FMUs are stored by file name (fmpy: by stem), the container's variables
+    # under flattened names: neither may collide
+    files: dict[str, Path] = {}
+    for c in sc.components.values():
+        src = Path(c.fmu).resolve()
+        if files.setdefault(src.stem, src) != src:
+            problems.append(f"two different FMU files are named {src.name} ({files[src.stem]} "
+                            f"and {src}): rename one")
+    names = [system_connector(i, v) for i, v in sc.record] + [
+        f"{n}_{p}" for n, c in sc.components.items() for p in c.parameters]
+    clash = sorted({x for x in names if names.count(x) > 1})
+    if clash:
+        problems.append(f"container variable names occur twice: {', '.join(clash)} (rename "
+                        "an instance)")
     return problems
 
 
@@ -340,18 +354,10 @@ def write_container_description(sc: Scenario, folder: str | Path, *,
     """Write :func:`container_description` as ``folder/<scenario name>.json`` with copies of
     the scenario's FMU files beside it; returns the JSON's path. Then ``fmucontainer
     -container NAME.json -fmu-directory FOLDER`` builds ``FOLDER/NAME.fmu``."""
-    desc = container_description(sc, algorithm=algorithm)
+    desc = container_description(sc, algorithm=algorithm)  # checks the file names too
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    sources = {Path(c.fmu).resolve() for c in sc.components.values()}
-    names = {}
-    for src in sources:
-        if names.setdefault(src.name, src) != src:
-            from mrm_cosim.cosim.scenario import ScenarioError
-
-            raise ScenarioError(sc.source, [f"two different FMU files are named {src.name} "
-                                            f"({names[src.name]} and {src}): rename one"])
-    for src in sources:
+    for src in {Path(c.fmu).resolve() for c in sc.components.values()}:
         if src.parent != folder.resolve():
             shutil.copyfile(src, folder / src.name)
     out = folder / f"{sc.name}.json"
