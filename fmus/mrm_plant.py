@@ -1,32 +1,50 @@
-"""MRMPlant: the 2-DOF harmonic-drive arm of docs/model.md as an FMI 2.0 co-simulation slave.
+"""MRMPlant: the harmonic-drive arm of docs/model.md as an FMI 2.0 co-simulation slave.
 
-A thin adapter over :class:`mrm_cosim.plant.PlantStepper`: the ports are those of
-``mrm_cosim.ports``, the parameters every field of ``ArmParams`` and ``Effects`` plus the initial
-state. One ``do_step`` of ``h`` advances ``round(h / h_s)`` sample periods with ``tau_cmd`` held.
-Outputs at a communication point are the encoders of the state there, the current measured during
-the last sample, and the true signals. Errors: ``mrm_cosim.fmi.slave`` and ``docs/fmu_errors.md``.
+A thin adapter. Built as today (``mrm-cosim build``) it is the 2-DOF reference arm over
+:class:`mrm_cosim.plant.PlantStepper`: the ports of ``mrm_cosim.ports``, the parameters every
+field of ``ArmParams`` and ``Effects`` plus the initial state. Built from an arm file
+(``mrm-cosim build --arm ARM.toml``), the file travels in its resources as ``arm.toml`` and the
+FMU is that N-joint arm over :class:`mrm_cosim.plant.arm_stepper.ArmStepper` (ports generated
+for N joints, parameter defaults the file's; docs/arm_file.md). One ``do_step`` of ``h``
+advances ``round(h / h_s)`` sample periods with ``tau_cmd`` held. Outputs at a communication
+point are the encoders of the state there, the current measured during the last sample, and
+the true signals. Errors: ``mrm_cosim.fmi.slave`` and ``docs/fmu_errors.md``.
 """
 
+import numpy as np
+
 from mrm_cosim.fmi.slave import MrmSlave, declare
+from mrm_cosim.plant.arm_stepper import ArmStepper, arm_in_resources
 from mrm_cosim.plant.stepper import OUTPUT_NAMES, PlantStepper
 
 
 class MRMPlant(MrmSlave):
     author = "mrm-cosim"
-    description = "2-DOF modular robot manipulator with harmonic-drive joints (docs/model.md)"
+    description = ("modular robot manipulator with harmonic-drive joints: the 2-DOF reference arm "
+                   "of docs/model.md, or the arm of the arm.toml in its resources")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        names = OUTPUT_NAMES
+        self._arm = arm_in_resources(kwargs.get("resources"))
+        if self._arm is None:
+            ports, names = PlantStepper.ports(), OUTPUT_NAMES
+        else:
+            ports, names = ArmStepper.ports(self._arm), ArmStepper.output_names(self._arm.n)
+            self._inputs = [p.name for p in ports if p.causality == "input"]
+            self.step = self._step_arm
         self._out = [0.0] * len(names)
         getters = {name: (lambda i=i: float(self._out[i])) for i, name in enumerate(names)}
-        self._params = [p.name for p in PlantStepper.ports() if p.causality == "parameter"]
-        declare(self, PlantStepper.ports(), getters)
+        self._params = [p.name for p in ports if p.causality == "parameter"]
+        declare(self, ports, getters)
         slot = {name: i for i, name in enumerate(names)}
         self._out_index = {vr: slot[v.name] for vr, v in self.vars.items() if v.name in slot}
 
     def start(self):
-        self._core = PlantStepper.from_values({n: getattr(self, n) for n in self._params})
+        values = {n: getattr(self, n) for n in self._params}
+        if self._arm is None:
+            self._core = PlantStepper.from_values(values)
+        else:
+            self._core = ArmStepper.from_values(values, self._arm)
         self._out = self._core.out
         self._core.warm_up()
 
@@ -41,3 +59,7 @@ class MRMPlant(MrmSlave):
 
     def step(self, current_time, step_size):
         return self._core.advance(self.tau_cmd_1, self.tau_cmd_2, current_time, step_size)
+
+    def _step_arm(self, current_time, step_size):
+        cmd = np.array([getattr(self, n) for n in self._inputs])
+        return self._core.advance(cmd, current_time, step_size)

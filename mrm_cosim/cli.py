@@ -58,9 +58,17 @@ def _write_csv(path: Path, cols: dict[str, np.ndarray]) -> None:
 
 def cmd_build(args: argparse.Namespace) -> int:
     from mrm_cosim.fmi.build import build_all
+    from mrm_cosim.params import ParameterError
 
     _out(args.out, "folder", "--out")
-    for p in build_all(args.out):
+    if args.arm is not None:
+        from mrm_cosim.arm import load_arm
+
+        try:
+            load_arm(args.arm)
+        except ParameterError as exc:
+            raise UserError(str(exc)) from None
+    for p in build_all(args.out, arm_file=args.arm):
         print(p)
     return 0
 
@@ -433,6 +441,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
     b = sub.add_parser("build", help="build the project's four FMUs")
     b.add_argument("--out", default="build/fmus", help="folder for the FMUs (default build/fmus)")
+    b.add_argument("--arm", default=None, metavar="ARM.toml",
+                   help="arm file (docs/arm_file.md): the plant FMU is that N-joint arm, its "
+                   "defaults the file's (default: the 2-DOF reference arm of docs/model.md)")
     b.set_defaults(func=cmd_build)
     r = sub.add_parser("replay", help="drive the model open loop with a file's tau_cmd")
     r.add_argument("data", help="measurement file (.csv or .csv.gz, docs/measurements.md)")

@@ -20,28 +20,44 @@ class Port:
     start: float = 0.0
 
 
-def _joints(stem: str, causality: str, unit: str, desc: str) -> list[Port]:
-    return [Port(f"{stem}_{j}", causality, unit, f"{desc}, joint {j}") for j in (1, 2)]
+def _joints(stem: str, causality: str, unit: str, desc: str, n: int = 2) -> list[Port]:
+    return [Port(f"{stem}_{j}", causality, unit, f"{desc}, joint {j}") for j in range(1, n + 1)]
 
 
-PLANT_INPUTS: list[Port] = _joints("tau_cmd", "input", "N.m",
-                                   "commanded motor torque (motor shaft), held over the step")
-PLANT_OUTPUTS: list[Port] = (
-    _joints("theta_meas", "output", "rad", "motor encoder, quantized motor-shaft angle")
-    + _joints("q_meas", "output", "rad", "link encoder, quantized link angle")
-    + _joints("current", "output", "A", "measured motor current during the last step")
-    + _joints("tau_sensor", "output", "N.m", "ideal joint-torque sensor (link side)")
-    + _joints("q", "output", "rad", "true link angle")
-    + _joints("q_dot", "output", "rad/s", "true link speed")
-    + _joints("theta", "output", "rad", "true motor-shaft angle")
-    + _joints("tau_f", "output", "N.m", "true flexspline torque (link side)")
-)
-PLANT_STATE_PARAMS: list[Port] = (
-    _joints("q0", "parameter", "rad", "initial link angle")
-    + _joints("q_dot0", "parameter", "rad/s", "initial link speed")
-    + _joints("theta0", "parameter", "rad", "initial motor-shaft angle")
-    + _joints("theta_dot0", "parameter", "rad/s", "initial motor-shaft speed")
-)
+def plant_inputs(n: int) -> list[Port]:
+    """The plant's inputs for ``n`` joints (``tau_cmd_1 .. tau_cmd_n``)."""
+    return _joints("tau_cmd", "input", "N.m",
+                   "commanded motor torque (motor shaft), held over the step", n)
+
+
+def plant_outputs(n: int) -> list[Port]:
+    """The plant's outputs for ``n`` joints, grouped by signal, joint 1 first in each group."""
+    return (
+        _joints("theta_meas", "output", "rad", "motor encoder, quantized motor-shaft angle", n)
+        + _joints("q_meas", "output", "rad", "link encoder, quantized link angle", n)
+        + _joints("current", "output", "A", "measured motor current during the last step", n)
+        + _joints("tau_sensor", "output", "N.m", "ideal joint-torque sensor (link side)", n)
+        + _joints("q", "output", "rad", "true link angle", n)
+        + _joints("q_dot", "output", "rad/s", "true link speed", n)
+        + _joints("theta", "output", "rad", "true motor-shaft angle", n)
+        + _joints("tau_f", "output", "N.m", "true flexspline torque (link side)", n)
+    )
+
+
+def plant_state_params(n: int) -> list[Port]:
+    """The plant's initial-state parameters for ``n`` joints."""
+    return (
+        _joints("q0", "parameter", "rad", "initial link angle", n)
+        + _joints("q_dot0", "parameter", "rad/s", "initial link speed", n)
+        + _joints("theta0", "parameter", "rad", "initial motor-shaft angle", n)
+        + _joints("theta_dot0", "parameter", "rad/s", "initial motor-shaft speed", n)
+    )
+
+
+# the 2-DOF plant of docs/model.md (MRMPlant without an arm file)
+PLANT_INPUTS: list[Port] = plant_inputs(2)
+PLANT_OUTPUTS: list[Port] = plant_outputs(2)
+PLANT_STATE_PARAMS: list[Port] = plant_state_params(2)
 PLANT_INT_PARAMS: list[Port] = [
     Port("n_sub", "parameter", "1", "RK4 sub-steps per sample period h_s", "Integer", 10),
     Port("n_coarse", "parameter", "1",

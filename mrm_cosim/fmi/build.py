@@ -107,13 +107,16 @@ def add_native_shim(fmu: Path) -> bool:
     return True
 
 
-def build_fmu(script: str, out: Path, native_shim: bool = True) -> Path:
+def build_fmu(script: str, out: Path, native_shim: bool = True,
+              resources: list[Path] | None = None) -> Path:
+    """Build one adapter script into ``out``; ``resources`` are files the FMU carries in its
+    ``resources/`` folder."""
     from pythonfmu.builder import FmuBuilder
 
     src = fmus_dir() / script  # before the folder is made: nothing left behind on failure
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
-        path = FmuBuilder.build_FMU(src, dest=tmp)
+        path = FmuBuilder.build_FMU(src, dest=tmp, project_files=resources or [])
         target = out / Path(path).name
         shutil.move(str(path), target)
     add_units(target)
@@ -122,8 +125,32 @@ def build_fmu(script: str, out: Path, native_shim: bool = True) -> Path:
     return target
 
 
-def build_all(out: str | Path = "build/fmus", native_shim: bool = True) -> list[Path]:
+def build_plant_for_arm(arm_file: str | Path, out: str | Path = "build/fmus",
+                        native_shim: bool = True) -> Path:
+    """Build ``MRMPlant.fmu`` for the arm of ``arm_file`` (docs/arm_file.md) into ``out``: the
+    file goes into the FMU's resources as ``arm.toml``, where the adapter reads it. The file is
+    checked first (:func:`mrm_cosim.arm.load_arm` raises ParameterError listing every problem),
+    so nothing is built from a bad one."""
+    from mrm_cosim.arm import load_arm
+    from mrm_cosim.plant.arm_stepper import ARM_RESOURCE
+
+    load_arm(arm_file)
+    with tempfile.TemporaryDirectory() as tmp:
+        copy = Path(tmp) / ARM_RESOURCE
+        shutil.copyfile(arm_file, copy)
+        return build_fmu("mrm_plant.py", Path(out), native_shim, resources=[copy])
+
+
+def build_all(out: str | Path = "build/fmus", native_shim: bool = True,
+              arm_file: str | Path | None = None) -> list[Path]:
     """Build every FMU of :data:`FMU_SCRIPTS` into ``out``; returns their paths. ``native_shim``
-    adds the native-host shim (:func:`add_native_shim`) when a C compiler is present."""
+    adds the native-host shim (:func:`add_native_shim`) when a C compiler is present. With
+    ``arm_file`` the plant is that arm's (:func:`build_plant_for_arm`)."""
     out = Path(out)
-    return [build_fmu(script, out, native_shim) for script in FMU_SCRIPTS]
+    if arm_file is not None:
+        from mrm_cosim.arm import load_arm
+
+        load_arm(arm_file)  # refused before anything is built
+    return [build_plant_for_arm(arm_file, out, native_shim)
+            if arm_file is not None and script == "mrm_plant.py"
+            else build_fmu(script, out, native_shim) for script in FMU_SCRIPTS]

@@ -1,0 +1,326 @@
+"""The N-joint plant of an arm file behind flat, named inputs, outputs and parameters.
+
+:class:`ArmStepper` is :class:`mrm_cosim.plant.stepper.PlantStepper` for the chain of
+:mod:`mrm_cosim.plant.chain`: the MRMPlant FMU built with ``mrm-cosim build --arm`` copies
+values between it and pythonfmu. Its ports are those of :mod:`mrm_cosim.ports` generated for
+N joints; its parameters are the arm's (``g``, ``h_s``, ``m_p``, ``seed``) and, per joint i,
+every joint-module, effect and link field with the suffix ``_i`` (``gamma_1``, ``hyst_tau_2``,
+``lc_3``, ...), defaulting to the arm file's values. :func:`simulate_arm` is the batch path
+(a whole torque record at compiled speed, the measurement columns of docs/measurements.md for
+N joints). No FMI import here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import fields
+from typing import Any
+
+import numba as nb
+import numpy as np
+
+from mrm_cosim.arm import JOINT_FIELDS, LINK_FIELDS, Arm, Joint, Link
+from mrm_cosim.params import ParameterError
+from mrm_cosim.plant import chain
+from mrm_cosim.plant.chain import (
+    HEAD,
+    P_H_S,
+    STRIDE,
+    C_K_t,
+    C_lsb_i,
+    C_N_l,
+    C_N_m,
+    C_sigma_i,
+    C_tau_max,
+    advance,
+)
+from mrm_cosim.plant.dynamics import N_COARSE, N_SUB
+from mrm_cosim.plant.model import DivergenceError
+from mrm_cosim.ports import (
+    PLANT_INT_PARAMS,
+    Port,
+    plant_inputs,
+    plant_outputs,
+    plant_state_params,
+)
+
+_ARM_LEVEL = ("g", "h_s", "m_p", "seed")
+_NOISE_BLOCK = 4096
+#: status codes of :func:`step_io` (as ``stepper``)
+OK, BAD_STEP, BAD_INPUT, DIVERGED, NEED_NOISE = 0, 1, 2, 3, 4
+
+
+def parameter_names(n: int) -> list[str]:
+    """The plant parameters of an ``n``-joint arm, in FMU declaration order."""
+    per_joint = JOINT_FIELDS + LINK_FIELDS
+    return list(_ARM_LEVEL) + [f"{f}_{i}" for i in range(1, n + 1) for f in per_joint]
+
+
+def arm_values(arm: Arm) -> dict[str, float]:
+    """The parameters of :func:`parameter_names` of ``arm``, by name."""
+    out = {k: float(getattr(arm, k)) for k in _ARM_LEVEL}
+    for i, (jt, lk) in enumerate(zip(arm.joints, arm.links, strict=True), 1):
+        out.update({f"{f}_{i}": float(getattr(jt, f)) for f in JOINT_FIELDS})
+        out.update({f"{f}_{i}": float(getattr(lk, f)) for f in LINK_FIELDS})
+    return out
+
+
+def arm_with_values(arm: Arm, values: dict[str, Any]) -> Arm:
+    """``arm`` with the parameters of :func:`parameter_names` in ``values`` applied (others
+    ignored), validated: ParameterError lists every problem."""
+    n = arm.n
+    top = {k: float(values[k]) for k in _ARM_LEVEL if k in values}
+    joints, links = [], []
+    for i in range(1, n + 1):
+        jt, lk = arm.joints[i - 1], arm.links[i - 1]
+        jc = {f: float(values[f"{f}_{i}"]) for f in JOINT_FIELDS if f"{f}_{i}" in values}
+        lc = {f: float(values[f"{f}_{i}"]) for f in LINK_FIELDS if f"{f}_{i}" in values}
+        joints.append(jt.replace(**jc) if jc else jt)
+        links.append(lk.replace(**lc) if lc else lk)
+    return arm.replace(joints=tuple(joints), links=tuple(links), **top).validate("plant parameters")
+
+
+def _info(name: str, arm: Arm) -> tuple[str, str]:
+    """Unit and description of a parameter of :func:`parameter_names`."""
+    if name in _ARM_LEVEL:
+        f = next(f for f in fields(Arm) if f.name == name)
+        return f.metadata["unit"], f.metadata["description"]
+    stem, i = name.rsplit("_", 1)
+    cls = Joint if stem in JOINT_FIELDS else Link
+    f = next(f for f in fields(cls) if f.name == stem)
+    return f.metadata["unit"], f"{f.metadata['description']}, joint {i}" if cls is Joint else \
+        f"{f.metadata['description']}, link {i}"
+
+
+def layout(n: int) -> dict[str, int]:
+    """Offsets in the stepper's work array (one float64 array, few arguments per step)."""
+    return {"x": 0, "hint": 5 * n, "tau_f": 9 * n, "out": 10 * n, "t": 18 * n,
+            "k": 18 * n + 1, "n_sub": 18 * n + 2, "n_coarse": 18 * n + 3, "size": 18 * n + 4}
+
+
+@nb.njit(cache=True)
+def _sensors_into(out: np.ndarray, x: np.ndarray, tau_f: np.ndarray, tau_cmd: np.ndarray,
+                  noise: np.ndarray, p: np.ndarray) -> None:
+    """Outputs in the order of :func:`mrm_cosim.ports.plant_outputs` (docs/model.md section 5).
+    Compiled without fastmath: the quantization rounds exactly as :func:`simulate_arm`."""
+    n = int(p[0])
+    for j in range(n):
+        o = HEAD + j * STRIDE
+        dm = 2.0 * np.pi / p[o + C_N_m]
+        dl = 2.0 * np.pi / p[o + C_N_l]
+        tmax = p[o + C_tau_max]
+        c = min(max(tau_cmd[j], -tmax), tmax)
+        lsb = p[o + C_lsb_i]
+        out[j] = dm * np.rint(x[n + j] / dm)
+        out[n + j] = dl * np.rint(x[j] / dl)
+        out[2 * n + j] = lsb * np.rint((c / p[o + C_K_t] + noise[j] * p[o + C_sigma_i]) / lsb)
+        out[3 * n + j] = tau_f[j]
+        out[4 * n + j] = x[j]
+        out[5 * n + j] = x[2 * n + j]
+        out[6 * n + j] = x[n + j]
+        out[7 * n + j] = tau_f[j]
+
+
+@nb.njit(cache=True)
+def step_io(w: np.ndarray, p: np.ndarray, noise: np.ndarray, tau_cmd: np.ndarray, h: float,
+            ws: np.ndarray) -> int:
+    """One communication step of ``h`` seconds in one compiled call (``stepper.step_io`` for
+    N joints): checks, :func:`mrm_cosim.plant.chain.advance`, the sensors. ``noise`` holds
+    N standard normals per sample (a step's current uses its last sample's)."""
+    n = int(p[0])
+    hs = p[P_H_S]
+    r = h / hs
+    if not 0.5 <= r < 1e9:  # also NaN
+        return BAD_STEP
+    m = int(np.rint(r))
+    if abs(m * hs - h) > 1e-9 * h:
+        return BAD_STEP
+    for j in range(n):
+        if not np.isfinite(tau_cmd[j]):
+            return BAD_INPUT
+    k_at = 18 * n + 1
+    k = int(w[k_at]) + m
+    if k > noise.shape[0]:
+        return NEED_NOISE
+    x = w[0:5 * n]
+    hint = w[5 * n:9 * n]
+    tau_f = w[9 * n:10 * n]
+    if not advance(w[18 * n], x, tau_cmd, p, m, int(w[18 * n + 2]), int(w[18 * n + 3]),
+                         hint, tau_f, ws):
+        return DIVERGED
+    w[k_at] = k
+    w[18 * n] += m * hs
+    _sensors_into(w[10 * n:18 * n], x, tau_f, tau_cmd, noise[k - 1], p)
+    return OK
+
+
+class ArmStepper:
+    """One N-joint plant instance with named I/O; time advances in whole sample periods.
+
+    The outputs are kept in :attr:`out` in the order of :meth:`output_names`; the current
+    noise is drawn in blocks of N normals per sample (the stream of :func:`simulate_arm`).
+    """
+
+    def __init__(self, arm: Arm, x0: np.ndarray | None = None, n_sub: int = N_SUB,
+                 t0: float = 0.0, n_coarse: int = N_COARSE) -> None:
+        self.arm = arm.validate()
+        n = self.n = arm.n
+        if not 1 <= int(n_sub) <= 10000:
+            raise ParameterError(f"parameter n_sub = {n_sub} is outside its allowed range "
+                                 "[1, 10000]")
+        if not 0 <= int(n_coarse) <= 10000:
+            raise ParameterError(f"parameter n_coarse = {n_coarse} is outside its allowed range "
+                                 "[0, 10000]")
+        self.p = chain.pack(arm)
+        lay = layout(n)
+        self.w = np.zeros(lay["size"])
+        self.x = self.w[0:5 * n]
+        self.hint = self.w[lay["hint"]:lay["tau_f"]]
+        self.tau_f = self.w[lay["tau_f"]:lay["out"]]
+        #: outputs in the order of :meth:`output_names`, rewritten in place by each step
+        self.out = self.w[lay["out"]:lay["t"]]
+        self.x[:] = chain.initial_state(n, gamma=chain.gammas(arm)) if x0 is None else x0
+        self.w[lay["t"]] = float(t0)
+        self.w[lay["n_sub"]] = int(n_sub)
+        self.w[lay["n_coarse"]] = int(n_coarse)
+        self._ws = chain.work_space(n)
+        self._hs = arm.h_s
+        self.tau_f[:] = [chain.transmission(self.x, self.p, j, 0.0)[0] for j in range(n)]
+        self.rng = np.random.default_rng(int(arm.seed))
+        self._noise = np.zeros((0, n))
+        _sensors_into(self.out, self.x, self.tau_f, np.zeros(n), np.zeros(n), self.p)
+
+    @property
+    def t(self) -> float:
+        return float(self.w[layout(self.n)["t"]])
+
+    @staticmethod
+    def output_names(n: int) -> list[str]:
+        return [p.name for p in plant_outputs(n)]
+
+    @staticmethod
+    def ports(arm: Arm) -> list[Port]:
+        """Inputs, outputs and parameters, in FMU declaration order; parameter defaults are
+        the arm's."""
+        n = arm.n
+        vals = arm_values(arm)
+        params = []
+        for name in parameter_names(n):
+            unit, desc = _info(name, arm)
+            params.append(Port(name, "parameter", unit, desc,
+                               "Integer" if name == "seed" else "Real", vals[name]))
+        return (plant_inputs(n) + plant_outputs(n) + params + plant_state_params(n)
+                + PLANT_INT_PARAMS)
+
+    @classmethod
+    def from_values(cls, values: dict[str, Any], arm: Arm) -> ArmStepper:
+        """Build from FMU parameter values over ``arm`` (the defaults); ParameterError lists
+        the bad ones."""
+        bad = [f"parameter {k} = {v!r} is not a finite number" for k, v in values.items()
+               if not math.isfinite(float(v))]
+        if bad:
+            raise ParameterError("; ".join(bad))
+        a = arm_with_values(arm, values)
+        n = a.n
+        g = chain.gammas(a)
+
+        def vec(stem: str):
+            return [float(values.get(f"{stem}_{i}", 0.0)) for i in range(1, n + 1)]
+
+        q0 = np.array(vec("q0"))
+        qd0 = np.array(vec("q_dot0"))
+        th0 = np.array([float(values.get(f"theta0_{i}", 0.0)) for i in range(1, n + 1)])
+        thd0 = np.array([float(values.get(f"theta_dot0_{i}", 0.0)) for i in range(1, n + 1)])
+        x0 = chain.initial_state(n, q0, qd0, th0, thd0, g)
+        return cls(a, x0, int(values.get("n_sub", N_SUB)),
+                   n_coarse=int(values.get("n_coarse", N_COARSE)))
+
+    def advance(self, tau_cmd: np.ndarray, t: float, h: float) -> str | None:
+        """Advance by ``h`` (a whole number of sample periods) with ``tau_cmd`` (N floats)
+        held. Returns an error message, or None; on error the state stays at the last sane
+        sample."""
+        cmd = np.asarray(tau_cmd, dtype=float)
+        rc = step_io(self.w, self.p, self._noise, cmd, h, self._ws)
+        if rc == OK:
+            return None
+        if rc == NEED_NOISE:
+            k_at = layout(self.n)["k"]
+            m = round(h / self._hs)
+            while self.w[k_at] + m > len(self._noise):
+                self.w[k_at] -= len(self._noise)
+                self._noise = self.rng.standard_normal((_NOISE_BLOCK, self.n))
+            return self.advance(cmd, t, h)
+        if rc == BAD_STEP:
+            return (f"communication step {h!r} s is not a positive multiple of the plant's sample"
+                    f" period h_s = {self._hs!r} s")
+        if rc == BAD_INPUT:
+            return f"input tau_cmd is not finite at t = {t:.6g} s: {tuple(cmd.tolist())}"
+        return f"plant state diverged in the step from t = {t:.6g} s (h = {h:g} s)"
+
+    def warm_up(self) -> None:
+        """Compile the step kernel now (or load it from numba's cache) on a copy of the state."""
+        step_io(self.w.copy(), self.p, np.zeros((1, self.n)), np.zeros(self.n), self._hs,
+                chain.work_space(self.n))
+
+    def outputs(self) -> dict[str, float]:
+        return dict(zip(self.output_names(self.n), self.out.tolist(), strict=True))
+
+
+def simulate_arm(tau_cmd: np.ndarray, arm: Arm, x0: np.ndarray | None = None,
+                 n_sub: int = N_SUB, t0: float = 0.0, seed: int | None = None,
+                 n_coarse: int = N_COARSE) -> dict[str, np.ndarray]:
+    """Drive the N-joint plant with a torque record (K x N), row k held over sample k.
+
+    Returns the measurement-file columns for the K rows (``_1 .. _N``; sensors of row k at
+    ``t_k``, the current of row k from ``tau_cmd[k]``), the true signals and the ``state``
+    (K x 5N), as :func:`mrm_cosim.plant.model.simulate_open_loop` does for two joints.
+    """
+    arm = arm.validate()
+    n = arm.n
+    tau_cmd = np.ascontiguousarray(np.asarray(tau_cmd, dtype=float).reshape(-1, n))
+    if not np.all(np.isfinite(tau_cmd)):
+        raise ValueError("tau_cmd holds a non-finite value")
+    p = chain.pack(arm)
+    x0 = chain.initial_state(n, gamma=chain.gammas(arm)) if x0 is None else np.asarray(x0, float)
+    xs, tf, done = chain.simulate(x0, t0, tau_cmd, p, int(n_sub), int(n_coarse))
+    k = tau_cmd.shape[0]
+    if done < k:
+        raise DivergenceError(f"plant state diverged at sample {done} "
+                              f"(t = {t0 + done * arm.h_s:.6g} s)")
+    xs, tf = xs[:k], tf[:k]
+    rng = np.random.default_rng(int(arm.seed if seed is None else seed))
+    noise = rng.standard_normal((k, n))
+    out = {"time": t0 + arm.h_s * np.arange(k), "state": xs}
+    for j, jt in enumerate(arm.joints):
+        i = j + 1
+        dm, dl = 2.0 * np.pi / jt.N_m, 2.0 * np.pi / jt.N_l
+        c = np.clip(tau_cmd[:, j], -jt.tau_max, jt.tau_max)
+        out[f"tau_cmd_{i}"] = tau_cmd[:, j]
+        out[f"current_{i}"] = jt.lsb_i * np.rint((c / jt.K_t + noise[:, j] * jt.sigma_i)
+                                                 / jt.lsb_i)
+        out[f"theta_meas_{i}"] = dm * np.rint(xs[:, n + j] / dm)
+        out[f"q_meas_{i}"] = dl * np.rint(xs[:, j] / dl)
+        out[f"tau_sensor_{i}"] = tf[:, j]
+        out[f"q_{i}"] = xs[:, j]
+        out[f"theta_{i}"] = xs[:, n + j]
+        out[f"q_dot_{i}"] = xs[:, 2 * n + j]
+        out[f"theta_dot_{i}"] = xs[:, 3 * n + j]
+        out[f"tau_f_{i}"] = tf[:, j]
+    return out
+
+
+#: name of the arm file in the resources of an FMU built with ``mrm-cosim build --arm``
+ARM_RESOURCE = "arm.toml"
+
+
+def arm_in_resources(resources: str | None) -> Arm | None:
+    """The arm of an FMU's ``resources/arm.toml``, or None when the FMU carries none (the
+    2-DOF reference plant)."""
+    if not resources:
+        return None
+    from pathlib import Path
+
+    from mrm_cosim.arm import load_arm
+
+    f = Path(resources) / ARM_RESOURCE
+    return load_arm(f) if f.is_file() else None
