@@ -345,24 +345,32 @@ def _rk4_loop(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: floa
 
 
 @nb.njit(**HOT)
-def friction_substeps(p: np.ndarray, h: float, lambda_dt: float) -> int:
-    """``dynamics.friction_substeps`` over every joint of the chain, each with its module's
-    friction, effects and motor: the fastest friction pole at zero speed sets the count."""
-    n = int(p[P_N])
-    lam = 0.0
-    for j in range(n):
-        o = HEAD + j * STRIDE
-        gamma = p[o + C_gamma]
-        level = (p[o + C_f_c] + p[o + C_fc_delta] + p[o + C_f_s] + abs(p[o + C_strib_f])
-                 + 2.0 * abs(p[o + C_pf_A]))
-        level *= 1.0 + max(p[o + C_drift_a], 0.0)
-        im = p[o + C_I_m] * p[o + C_motor_inertia_scale]
-        visc = abs(p[o + C_b] + p[o + C_b_delta]) / gamma
-        lam = max(lam, (abs(level) / p[o + C_eps_w] + visc) / (gamma * im))
+def joint_friction_substeps(p: np.ndarray, j: int, h: float, lambda_dt: float) -> int:
+    """``dynamics.friction_substeps`` for joint ``j`` with its module's friction, effects and
+    motor: the sub-steps that keep ``lambda dt <= lambda_dt`` for its friction pole at zero
+    speed."""
+    o = HEAD + j * STRIDE
+    gamma = p[o + C_gamma]
+    level = (p[o + C_f_c] + p[o + C_fc_delta] + p[o + C_f_s] + abs(p[o + C_strib_f])
+             + 2.0 * abs(p[o + C_pf_A]))
+    level *= 1.0 + max(p[o + C_drift_a], 0.0)
+    im = p[o + C_I_m] * p[o + C_motor_inertia_scale]
+    visc = abs(p[o + C_b] + p[o + C_b_delta]) / gamma
+    lam = (abs(level) / p[o + C_eps_w] + visc) / (gamma * im)
     m = h * lam / lambda_dt - 1e-3  # as dynamics: the reference gives 10, not 11
     if not m < 10000.0:
         return 10000
     return int(math.ceil(m))
+
+
+@nb.njit(**HOT)
+def friction_substeps(p: np.ndarray, h: float, lambda_dt: float) -> int:
+    """The largest :func:`joint_friction_substeps` of the chain (for two identical modules,
+    ``dynamics.friction_substeps``)."""
+    m = 0
+    for j in range(int(p[P_N])):
+        m = max(m, joint_friction_substeps(p, j, h, lambda_dt))
+    return m
 
 
 @nb.njit(**HOT)
@@ -394,10 +402,19 @@ def stiff_substeps(p: np.ndarray, hint: np.ndarray, h: float) -> int:
 def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
             n_sub: int, n_coarse: int, hint: np.ndarray, ws: np.ndarray) -> int:
     """Advance one sample period; returns the RK4 sub-steps taken. The count is chosen as in
-    ``dynamics.step_ws`` (docs/integrator.md) over every joint: ``n_sub`` (at least the
-    friction floor) if a motor's extrapolated speed changes sign, ``n_sub // 2`` if one only
-    comes within ``10 eps_w gamma`` of zero (its own module's), else ``n_coarse``; never below
-    the stiffness floor of any joint."""
+    ``dynamics.step_ws`` (docs/integrator.md) over every joint: if any motor's extrapolated
+    speed changes sign, ``n_sub`` and at least the largest friction floor of the joints
+    (:func:`friction_substeps` at ``LAMBDA_DT_CROSS``); else if one only comes within
+    ``10 eps_w gamma`` of zero (its module's), ``n_sub // 2`` and at least the floor at
+    ``LAMBDA_DT_STICK``; else ``n_coarse``; never below the stiffness floor of any joint.
+    ``n_coarse = 0`` takes ``n_sub`` everywhere (still raised by the stiffness floor).
+
+    The friction floor is the largest of all joints, as ``dynamics`` takes it, although a
+    joint's friction pole is fast only near its own zero speed: taking only the floors of the
+    joints that reverse or stick would cut the 6-joint benchmark arm's mean sub-steps per
+    sample from 14.6 to 11.2 (``benchmarks/arm_plant_speed.py``), but it would no longer equal
+    today's 2-DOF plant when the joints' friction differs (the stored ``effects`` run).
+    """
     n = int(p[P_N])
     k1 = ws[0]
     rhs(t, x, tau_m, p, k1, hint, ws[5])
