@@ -127,3 +127,32 @@ def test_cli_refuses_a_bad_arm_file_before_building(tmp_path, capsys):
     assert len(err.splitlines()) == 1 and "bad.toml" in err
     assert "gamma = -1.0 is outside" in err and "1 [[joint]] tables but 0 [[link]]" in err
     assert not any(out.glob("*.fmu"))
+
+
+@pytest.mark.parametrize("n", [1, 3, 7])
+def test_stepper_and_batch_paths_give_the_same_data(n):
+    """ArmStepper (the FMU's core) and simulate_arm (the batch path) on 1, 3 and 7 joints:
+    the same states, torques, encoders and noisy currents (one noise stream, N draws a
+    sample), sample for sample."""
+    from mrm_cosim.arm import Arm, Joint, Link
+    from mrm_cosim.plant.arm_stepper import simulate_arm
+
+    links = tuple(Link(m=1.0 / (i + 1), l=0.3 / (1 + 0.3 * i), lc=0.12 / (1 + 0.3 * i),
+                       I=0.005 / (i + 1) ** 2, m_a=0.4 / (i + 1) if i < n - 1 else 0.0)
+                  for i in range(n))
+    joints = tuple(Joint(gamma=100.0 if i < 3 else 50.0) for i in range(n))
+    arm = Arm(joints=joints, links=links, seed=4).validate()
+    k = 200
+    rng = np.random.default_rng(n)
+    tau = 0.05 * np.sin(np.outer(np.arange(k) * 1e-3, rng.uniform(5, 15, n)))
+    batch = simulate_arm(tau, arm)
+    st = ArmStepper(arm)
+    names = ArmStepper.output_names(n)
+    for row in range(k - 1):
+        assert st.advance(tau[row], row * 1e-3, 1e-3) is None
+        out = dict(zip(names, st.out.tolist(), strict=True))
+        for i in range(1, n + 1):
+            for col in ("q", "theta", "q_dot", "tau_f", "theta_meas", "q_meas", "tau_sensor"):
+                assert out[f"{col}_{i}"] == batch[f"{col}_{i}"][row + 1], (col, i, row)
+            assert out[f"current_{i}"] == batch[f"current_{i}"][row], (i, row)
+    assert np.abs(batch[f"q_{n}"]).max() > 1e-4
