@@ -91,14 +91,18 @@ Joint = _frozen(
     "effect parameters, :class:`mrm_cosim.params.Effects` without the joint suffix; the\n"
     "defaults switch every effect off).",
 )
+#: descriptions of the link fields (their units and ranges are link 1's in ArmParams)
+_LINK_DESC: dict[str, str] = {
+    "m": "link mass",
+    "l": "link length, from its joint to the next joint (or the tool point)",
+    "lc": "from the link's joint to its centre of mass",
+    "I": "link inertia about its centre of mass",
+    "m_a": "point mass of the next joint's actuator at this link's tip",
+}
 Link = _frozen(
     "Link",
     [(n, float, _derived(_ARM_PARAM_FIELDS[src], default=0.0 if n == "m_a" else None,
-                         desc=_ARM_PARAM_FIELDS[src].metadata["description"]
-                         .replace("link 1 ", "link ").replace("joint 1", "its joint")
-                         .replace("joint 2", "the next joint")
-                         .replace("actuator 2 carried at the elbow", "next joint's actuator at "
-                                  "this link's tip")))
+                         desc=_LINK_DESC[n]))
      for n, src in _LINK_SOURCE.items()],
     "Link i of the chain, after joint i (docs/model.md section 1). ``m_a`` is the point mass\n"
     "of joint i+1's actuator at this link's tip (0 for the last link). Defaults: link 1 of\n"
