@@ -25,7 +25,8 @@ def run_isolated(script: str, *args: str) -> dict:
 # Runs a list of FMI calls on one instance of an FMU with fmpy's low-level API and prints, as
 # JSON, each call's fmi2Status and return value and every log line, the raw message text (so
 # that a test sees a line break). Calls: ["instantiate"], ["setup"], ["enter"], ["exit"],
-# ["set", {name: value}], ["get", [names]], ["step", t, h], ["terminated"], ["terminate"],
+# ["set", {name: value}] (one call per variable), ["set_many", {name: value}] (Reals, one
+# fmi2SetReal), ["get", [names]], ["step", t, h], ["terminated"], ["terminate"],
 # ["reset"], ["free"], ["free_raw"] (fmi2FreeInstance without unloading the library),
 # ["gc"] (a garbage collection in the host).
 SEQUENCE_SCRIPT = """
@@ -61,6 +62,9 @@ def run(c):
         for name, v in c[1].items():
             kind, vr = var[name].type, [var[name].valueReference]
             (s.setInteger(vr, [int(v)]) if kind == "Integer" else s.setReal(vr, [float(v)]))
+        return 0
+    if op == "set_many":
+        s.setReal([var[n].valueReference for n in c[1]], [float(v) for v in c[1].values()])
         return 0
     if op == "get":
         return [s.getInteger([var[n].valueReference])[0] if var[n].type == "Integer"
@@ -109,14 +113,16 @@ def run_sequence(fmu: str, calls: list) -> dict:
 
 
 def assert_bad_parameter_reported(fmu: str, name: str, value: str) -> None:
-    """The FMU refuses ``name = value`` (docs/fmu_errors.md): a log line naming it at the end
-    of initialization, then fmi2Discard with fmi2Terminated from ``fmi2DoStep``; the host lives."""
+    """The FMU refuses ``name = value`` (docs/fmu_errors.md): fmi2Error from
+    fmi2ExitInitializationMode with a log line naming it, then fmi2Error from ``fmi2DoStep``
+    (fmi2Terminated true); the host lives. Needs the FMU's native shim (a C compiler at build
+    time); pythonfmu's binary alone gives fmi2OK and fmi2Discard (tests/test_fmu_faults.py)."""
     got = run_sequence(fmu, [["instantiate"], ["setup"], ["enter"], ["set", {name: value}],
                              ["exit"], ["step", 0.0, 1e-3], ["terminated"], ["terminate"],
                              ["free"]])
     assert got["returncode"] == 0, got
     st = [c["status"] for c in got["calls"]]
-    assert st == [0, 0, 0, 0, 0, 2, 0, 0, 0], got
+    assert st == [0, 0, 0, 0, 3, 3, 0, 0, 0], got
     assert got["calls"][6]["value"] is True
     errors = [m for s, m in got["logs"] if s == 3]
     assert errors and f"parameter {name}" in errors[0], got["logs"]

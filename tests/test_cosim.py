@@ -284,7 +284,8 @@ def test_fmu_error_keeps_results_and_says_so(fmus, tmp_path):
     assert r.returncode == 1, r.stdout + r.stderr
     err = [x for x in r.stderr.splitlines() if x.strip()]
     assert len(err) == 1
-    m = re.search(r"plant: fmi2DoStep returned fmi2(Discard|Error) at t = ([0-9.]+) s .*diverged"
+    # fmi2Error: the FMU's native shim (fmi2Discard from pythonfmu's binary alone)
+    m = re.search(r"plant: fmi2DoStep returned fmi2(Error) at t = ([0-9.]+) s .*diverged"
                   r".*results kept up to t = ([0-9.]+) s \((\d+) rows\)", err[0])
     assert m, err[0]
     assert float(m[2]) == float(m[3]) > 0.1  # it diverges after ~0.19 s

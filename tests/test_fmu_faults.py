@@ -2,20 +2,26 @@
 
 Each case runs its exact FMI call sequence in its own process (``fmu_helpers.run_sequence``) and
 checks every status, the log line, and that the host exits normally (no signal). Before the
-fixes these hosts died of SIGSEGV (C1, C2), or the calls were accepted (S3).
+fixes these hosts died of SIGSEGV (C1, C2, C3), or the calls were accepted (S3). The FMUs of
+the session have the native shim (``mrm_cosim.fmi.native``), which returns fmi2Error; the last
+tests build the plant without it (no C compiler) and check pythonfmu's fmi2Discard path.
 """
 
 import math
+import zipfile
 
 import pytest
 from fmu_helpers import LEAK_SCRIPT, run_isolated, run_sequence
 
 INIT = [["instantiate"], ["setup"], ["enter"]]
-OK, DISCARD = 0, 2
+OK, DISCARD, ERROR = 0, 2, 3
 
 
 def _fmu(fmu_dir, name):
-    return str(fmu_dir / f"{name}.fmu")
+    path = fmu_dir / f"{name}.fmu"
+    with zipfile.ZipFile(path) as z:  # these tests are about the shim's statuses
+        assert f"binaries/linux64/{name}_pythonfmu.so" in z.namelist(), f"{path}: no shim"
+    return str(path)
 
 
 def _check_host(got, statuses):
@@ -53,15 +59,17 @@ def test_nan_input_is_an_error_and_every_later_call_works(fmu_dir, case):
                     ["setup"], ["enter"], ["exit"], ["set", good], ["step", 0.0, 1e-3],
                     ["free"]]
     got = run_sequence(_fmu(fmu_dir, name), calls)
-    _check_host(got, [OK] * 9 + [DISCARD, DISCARD, OK, OK, OK, DISCARD] + [OK] * 10)
+    _check_host(got, [OK] * 9 + [ERROR, ERROR, OK, OK, OK, ERROR] + [OK] * 10)
     v = got["calls"]
     before, after = v[7]["value"], v[11]["value"]
     assert after == before and all(math.isfinite(x) for x in after)  # the last finite outputs
-    assert v[12]["value"] is True  # fmi2Terminated: the FMU asks the host to stop
+    assert v[12]["value"] is True  # fmi2Terminated: the instance cannot go on
     assert v[16]["value"] == before
     errors = _errors(got)
     assert word in errors[0], errors
-    assert len(errors) == 3 and all(errors[0] in m for m in errors[1:]), errors
+    # the steps in the error state say since when; after fmi2Reset the instance steps again
+    assert len(errors) == 3 and all("in the error state since: " + errors[0] in m
+                                    for m in errors[1:]), errors
 
 
 def test_estimator_bad_method_is_named_and_nothing_crashes(fmu_dir):
@@ -70,7 +78,7 @@ def test_estimator_bad_method_is_named_and_nothing_crashes(fmu_dir):
                     ["step", 1e-3, 1e-3], ["get", ["tau_hat"]], ["set", {"q_meas": 0.1}],
                     ["terminated"], ["gc"], ["terminate"], ["free"]]
     got = run_sequence(_fmu(fmu_dir, "RarkfEstimator"), calls)
-    _check_host(got, [OK] * 5 + [DISCARD, DISCARD] + [OK] * 6)
+    _check_host(got, [OK] * 4 + [ERROR, ERROR, ERROR] + [OK] * 6)
     assert got["calls"][9]["value"] is True
     assert "parameter method" in _errors(got)[0], got["logs"]
 
@@ -82,24 +90,58 @@ def test_massless_arm_is_refused_naming_the_parameters(fmu_dir):
     calls = INIT + [["set", tiny], ["exit"], ["step", 0.0, 1e-3], ["get", ["q_1"]],
                     ["step", 1e-3, 1e-3], ["gc"], ["get", ["q_1"]], ["terminate"], ["free"]]
     got = run_sequence(_fmu(fmu_dir, "MRMPlant"), calls)
-    _check_host(got, [OK] * 5 + [DISCARD, OK, DISCARD] + [OK] * 4)
+    _check_host(got, [OK] * 4 + [ERROR, ERROR, OK, ERROR] + [OK] * 4)
     first = _errors(got)[0]
     assert "m2" in first and "I2" in first and "inertia" in first, first
     assert got["calls"][6]["value"] == [0.0]
 
 
-@pytest.mark.parametrize(("name", "value", "why"), [("m1", 5.0, "m1 is a fixed parameter"),
-                                                    ("q_1", 1.0, "q_1 is an output")])
-def test_set_after_initialization_is_refused(fmu_dir, name, value, why):
-    """S3: setReal of a fixed parameter or an output after initialization: refused, logged at
-    fmi2Error, the value unchanged, and the instance in the error state (doStep fails)."""
+@pytest.mark.parametrize(("fmu", "name", "value", "why"), [
+    ("MRMPlant", "m1", 5.0, "m1 is a fixed parameter"),
+    ("MRMPlant", "q_1", 1.0, "q_1 is an output"),
+    ("RarkfEstimator", "method", 2, "method is a fixed parameter"),  # fmi2SetInteger
+    ("RarkfEstimator", "robust_mode", 1, "robust_mode is an output"),
+])
+def test_set_after_initialization_is_refused(fmu_dir, fmu, name, value, why):
+    """S3: fmi2SetReal/fmi2SetInteger of a fixed parameter or an output after initialization:
+    fmi2Error, logged, the value unchanged, and the instance in the error state (doStep fails,
+    after fmi2Reset it runs again)."""
     calls = INIT + [["exit"], ["get", [name]], ["set", {name: value}], ["get", [name]],
-                    ["step", 0.0, 1e-3], ["terminate"], ["free"]]
-    got = run_sequence(_fmu(fmu_dir, "MRMPlant"), calls)
-    _check_host(got, [OK] * 7 + [DISCARD, OK, OK])
+                    ["step", 0.0, 1e-3], ["terminate"], ["reset"], ["setup"], ["enter"],
+                    ["exit"], ["step", 0.0, 1e-3], ["free"]]
+    got = run_sequence(_fmu(fmu_dir, fmu), calls)
+    _check_host(got, [OK] * 5 + [ERROR, OK, ERROR] + [OK] * 7)
     assert got["calls"][6]["value"] == got["calls"][4]["value"] != [value]
     first = _errors(got)[0]
-    assert "refused" in first and why in first, first
+    assert f"refused after initialization: {why}; nothing set" in first, first
+    assert len(_errors(got)) == 2, got["logs"]  # the refusal, the step in the error state
+
+
+def test_a_refused_set_changes_none_of_its_values(fmu_dir):
+    """S3: one fmi2SetReal of an input and a parameter is refused as a whole."""
+    calls = INIT + [["exit"], ["get", ["tau_cmd_1", "m1"]],
+                    ["set_many", {"tau_cmd_1": 0.5, "m1": 5.0}], ["get", ["tau_cmd_1", "m1"]],
+                    ["free"]]
+    got = run_sequence(_fmu(fmu_dir, "MRMPlant"), calls)
+    _check_host(got, [OK] * 5 + [ERROR, OK, OK])
+    assert got["calls"][6]["value"] == got["calls"][4]["value"], got["calls"]
+    assert 0.5 not in got["calls"][6]["value"]
+    assert "m1 is a fixed parameter" in _errors(got)[0] and "tau_cmd_1" not in _errors(got)[0]
+
+
+def test_free_twice_and_calls_after_free_are_refused(fmu_dir):
+    """C3: a second fmi2FreeInstance is a no-op, every other call after it gets fmi2Error, one
+    line on stderr each; the host lives (before the shim: "double free", SIGABRT)."""
+    calls = INIT + [["exit"], ["step", 0.0, 1e-3], ["free_raw"], ["free_raw"],
+                    ["step", 1e-3, 1e-3], ["get", ["q_1"]], ["set", {"tau_cmd_1": 0.1}],
+                    ["terminate"], ["gc"]]
+    got = run_sequence(_fmu(fmu_dir, "MRMPlant"), calls)
+    _check_host(got, [OK] * 7 + [ERROR] * 4 + [OK])
+    told = [x for x in got["stderr"].splitlines() if "not a live instance" in x]
+    assert len(told) == 5 and "fmi2FreeInstance" in told[0] and "ignored" in told[0], told
+    assert all(f"fmi2{f}" in x and x.endswith("fmi2Error")
+               for f, x in zip(["DoStep", "GetReal", "SetReal", "Terminate"], told[1:],
+                               strict=True)), told
 
 
 def test_parameters_stay_settable_before_initialization_ends(fmu_dir):
@@ -113,23 +155,31 @@ def test_parameters_stay_settable_before_initialization_ends(fmu_dir):
 
 C4_SCRIPT = """
 import gc, json, sys, fmpy
-logs = []
+logs, raised = [], []
 def logger(env, instance, status, category, message):
     logs.append([status, message.decode()])
 for _ in range(int(sys.argv[2])):
-    r = fmpy.simulate_fmu(sys.argv[1], stop_time=0.01, step_size=1e-3, start_values={"m1": -1.0},
+    try:
+        fmpy.simulate_fmu(sys.argv[1], stop_time=0.01, step_size=1e-3, start_values={"m1": -1.0},
                           logger=logger, debug_logging=True)
+        raised.append(None)
+    except Exception as exc:  # fmpy raises on fmi2Error
+        raised.append(f"{type(exc).__name__}: {exc}")
     gc.collect()
-print(json.dumps({"rows": len(r), "logs": logs}), flush=True)
+print(json.dumps({"raised": raised, "logs": logs}), flush=True)
 """
 
 
 def test_simulate_fmu_with_a_bad_parameter_repeatedly(fmu_dir):
     """C4: ``fmpy.simulate_fmu(plant, start_values={'m1': -1})``, ten times in one host: each
-    run stops at t = 0 with the parameter named; the host exits normally."""
+    run raises fmpy's FMICallException for the fmi2Error of fmi2ExitInitializationMode, with
+    the parameter named in the log; the host exits normally (fmpy leaves each failed instance
+    and its library loaded)."""
     got = run_isolated(C4_SCRIPT, _fmu(fmu_dir, "MRMPlant"), "10")
+    assert got["raised"] == ["FMICallException: fmi2ExitInitializationMode failed with status 3 "
+                             "(error)."] * 10, got
     errors = [m for s, m in got["logs"] if s == 3]
-    assert got["rows"] <= 2 and len(errors) == 20, got  # at initialization, at the first step
+    assert len(errors) == 10, got  # one per run: fmpy stops at the failed call
     assert all("parameter m1 = -1.0" in m and "\n" not in m for m in errors), errors
 
 
@@ -139,3 +189,47 @@ def test_instantiate_free_cycles_leak_little(fmu_dir):
     got = run_isolated(LEAK_SCRIPT, _fmu(fmu_dir, "MRMPlant"), "200")
     assert got["bytes_per_cycle"] < 4000, got
     assert got["sys_path_growth"] == 0, got
+
+
+# --- without the shim (a build machine without a C compiler): pythonfmu's binary ------------
+
+
+@pytest.fixture(scope="module")
+def bare_plant(tmp_path_factory):
+    from mrm_cosim.fmi.build import build_fmu
+
+    path = build_fmu("mrm_plant.py", tmp_path_factory.mktemp("bare"), native_shim=False)
+    with zipfile.ZipFile(path) as z:
+        assert "binaries/linux64/MRMPlant_pythonfmu.so" not in z.namelist()
+    return str(path)
+
+
+def test_without_the_shim_a_nan_input_is_a_discard_and_every_later_call_works(bare_plant):
+    """C1 on pythonfmu's own binary: fmi2Discard with fmi2Terminated (it has no fmi2Error),
+    the error state kept by the Python slave, reset leaves it."""
+    calls = INIT + [["exit"], ["set", {"tau_cmd_1": 0.01}], ["step", 0.0, 1e-3],
+                    ["get", ["q_1"]], ["set", {"tau_cmd_1": "nan"}], ["step", 1e-3, 1e-3],
+                    ["step", 2e-3, 1e-3], ["get", ["q_1"]], ["terminated"], ["gc"],
+                    ["terminate"], ["reset"], ["setup"], ["enter"], ["exit"],
+                    ["step", 0.0, 1e-3], ["free"]]
+    got = run_sequence(bare_plant, calls)
+    _check_host(got, [OK] * 8 + [DISCARD, DISCARD] + [OK] * 10)
+    v = got["calls"]
+    assert v[6]["value"] == v[10]["value"] and v[11]["value"] is True
+    errors = _errors(got)
+    assert "tau_cmd" in errors[0] and "in the error state since: " + errors[0] in errors[1]
+
+
+def test_without_the_shim_a_bad_parameter_and_a_refused_set_are_discards(bare_plant):
+    """pythonfmu's binary: a bad parameter leaves fmi2ExitInitializationMode fmi2OK, a refused
+    fmi2SetReal is fmi2OK too (the value unchanged); both put the slave in its error state, and
+    the next fmi2DoStep returns fmi2Discard."""
+    got = run_sequence(bare_plant, INIT + [["set", {"m1": -1.0}], ["exit"], ["step", 0.0, 1e-3],
+                                           ["free"]])
+    _check_host(got, [OK] * 5 + [DISCARD, OK])
+    assert "parameter m1 = -1.0" in _errors(got)[0]
+    got = run_sequence(bare_plant, INIT + [["exit"], ["set", {"m1": 5.0}], ["get", ["m1"]],
+                                           ["step", 0.0, 1e-3], ["free"]])
+    _check_host(got, [OK] * 6 + [DISCARD, OK])
+    assert got["calls"][5]["value"] != [5.0]
+    assert "fmi2SetReal refused after initialization: m1 is a fixed parameter" in _errors(got)[0]

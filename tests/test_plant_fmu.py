@@ -150,7 +150,7 @@ print(json.dumps({"err": err, "last": last, "finite": all(map(math.isfinite, las
 
 def test_diverging_step_is_an_error_not_nan(plant_fmu):
     got = run_isolated(DIVERGE_SCRIPT, plant_fmu)
-    assert got["err"] and "fmi2DoStep failed" in got["err"]
+    assert got["err"] and "fmi2DoStep failed with status 3 (error)" in got["err"], got
     assert got["finite"]
 
 

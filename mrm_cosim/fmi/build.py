@@ -91,7 +91,8 @@ def add_native_shim(fmu: Path) -> bool:
         return False
     with tempfile.TemporaryDirectory() as tmp:
         try:
-            shim = native.compile_shim(real, Path(tmp) / f"{ident}.so")
+            shim = native.compile_shim(real, Path(tmp) / f"{ident}.so",
+                                       model_description=members["modelDescription.xml"])
         except RuntimeError as exc:
             warnings.warn(f"{fmu.name}: no native-host shim ({exc}); the FMU keeps pythonfmu's "
                           "binary, which a host without Python loads only with libpython "

@@ -8,6 +8,16 @@ the system C compiler: it starts the Python that built the FMU when the host has
 comment at the top of ``shim.c.in``), loads pythonfmu's binary, and forwards every FMI 2.0
 co-simulation function to it.
 
+The shim also gives the FMUs the FMI 2.0 error semantics that pythonfmu's binary cannot
+(``docs/fmu_errors.md``): it keeps a registry of its live instances (a call on a freed or unknown
+instance gets fmi2Error instead of a use-after-free), each instance's state (instantiated,
+initialization mode, initialized, terminated, error), and a table of every variable's causality,
+variability and ``initial`` taken from the FMU's ``modelDescription.xml`` at build time
+(:func:`set_rules`), by which it refuses a forbidden ``fmi2Set*`` with fmi2Error before it reaches
+Python. It hands pythonfmu a logger of its own: a message the Python slave logs with status
+fmi2Error (``MrmSlave.fail``) turns the status of that call into fmi2Error and the instance into
+the error state, in which ``fmi2DoStep`` returns fmi2Error without calling Python.
+
 The forwarders are generated from the typedefs of ``fmi2FunctionTypes.h`` (the copy fmpy ships
 in ``fmpy/c-code``); the shim includes ``fmi2Functions.h``, so the compiler checks every generated
 definition against the standard's declaration.
@@ -22,6 +32,7 @@ import subprocess
 import sys
 import sysconfig
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,8 +44,13 @@ ENV_PYTHON = "MRM_COSIM_PYTHON"
 
 #: the sections of fmi2FunctionTypes.h whose functions pythonfmu's binary exports
 _SECTIONS = ("Types for Common Functions", "Types for Functions for FMI2 for Co-Simulation")
-#: written by hand in the template (no Python needed, or the function that loads it)
-_HANDWRITTEN = {"fmi2GetTypesPlatform", "fmi2GetVersion", "fmi2Instantiate"}
+#: written by hand in the template (no instance, the function that loads the binary, or one
+#: that changes the instance's state)
+_HANDWRITTEN = {"fmi2GetTypesPlatform", "fmi2GetVersion", "fmi2Instantiate", "fmi2FreeInstance",
+                "fmi2SetDebugLogging", "fmi2EnterInitializationMode",
+                "fmi2ExitInitializationMode", "fmi2Terminate", "fmi2Reset", "fmi2DoStep",
+                "fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean", "fmi2SetString",
+                "fmi2GetBooleanStatus"}
 
 _TYPEDEF = re.compile(r"typedef\s+([\w\s\*]+?)\s*\b(fmi2\w+)TYPE\s*\(([^)]*)\)\s*;", re.S)
 _PARAM = re.compile(r"^(?P<type>.*?)(?P<name>\b[A-Za-z_]\w*)?\s*(?P<array>\[\s*\])?$", re.S)
@@ -47,14 +63,17 @@ class Function:
     params: tuple[tuple[str, str], ...]  # (type, array suffix "" or "[]") for a0, a1, ...
 
     def definition(self) -> str:
-        args = ", ".join(f"{t} a{i}{arr}" for i, (t, arr) in enumerate(self.params)) or "void"
-        names = ", ".join(f"a{i}" for i in range(len(self.params)))
-        call = f"p_{self.name}({names})"
-        if self.result == "void":
-            body = f"  if (ready() && p_{self.name}) {call};"
-        else:
-            body = f"  if (!ready() || !p_{self.name}) return fmi2Error;\n  return {call};"
-        return f"{self.result} {self.name}({args}) {{\n{body}\n}}\n"
+        """A forwarder: the instance looked up in the registry (``enter``), the call made on
+        pythonfmu's component, its status raised to fmi2Error if the slave logged an error
+        (``leave``; these functions, getters and inquiries, do not enter the error state)."""
+        if self.result != "fmi2Status" or not self.params or self.params[0][0] != "fmi2Component":
+            raise ValueError(f"{self.name}: a forwarder needs an fmi2Component and an fmi2Status")
+        args = ", ".join(f"{t} a{i}{arr}" for i, (t, arr) in enumerate(self.params))
+        names = ", ".join(["r->c", *(f"a{i}" for i in range(1, len(self.params)))])
+        return (f"{self.result} {self.name}({args}) {{\n"
+                f"  inst *r = enter(a0, \"{self.name}\");\n"
+                f"  if (!r || !p_{self.name}) return fmi2Error;\n"
+                f"  return leave(r, p_{self.name}({names}), \"{self.name}\", 0);\n}}\n")
 
 
 def fmi2_header_dir() -> Path:
@@ -106,21 +125,97 @@ def libpython() -> str | None:
     return None
 
 
+# when a variable may be set (FMI 2.0, 4.2.4, the table of the co-simulation state machine)
+MAY_INSTANTIATED, MAY_INIT, MAY_STEP = 1, 2, 4
+_TYPES = ("Real", "Integer", "Boolean", "String")
+_WHAT = {"output": "an output", "local": "a local variable", "independent": "the independent "
+         "variable", "calculatedParameter": "a calculated parameter"}
+
+
+def set_rules(model_description: bytes | str) -> dict[str, list[tuple[int, int, str]]]:
+    """When the host may set each variable of ``modelDescription.xml``: for each FMI type,
+    ``(value reference, MAY_* flags, "<name> is <what>")`` (FMI 2.0 co-simulation: before and
+    in initialization mode a non-constant variable with ``initial`` exact, and approx before it;
+    an input at any time; after initialization only inputs and tunable parameters).
+    Enumerations are Integers."""
+    from xml.etree import ElementTree as ET
+
+    root = ET.fromstring(model_description)
+    out: dict[str, list[tuple[int, int, str]]] = {t: [] for t in _TYPES}
+    for sv in root.iter("ScalarVariable"):
+        kind = next((c.tag for c in sv if c.tag in (*_TYPES, "Enumeration")), None)
+        if kind is None:
+            continue
+        name, vr = sv.get("name", "?"), int(sv.get("valueReference", "-1"))
+        causality = sv.get("causality", "local")
+        variability = sv.get("variability", "continuous")
+        default = "exact" if causality == "parameter" else "calculated"
+        initial = sv.get("initial", default)
+        if variability == "constant":
+            flags, what = 0, "a constant"
+        elif causality == "input":
+            flags, what = MAY_INSTANTIATED | MAY_INIT | MAY_STEP, "an input"
+        elif causality == "independent":
+            flags, what = 0, _WHAT[causality]
+        else:
+            flags = {"exact": MAY_INSTANTIATED | MAY_INIT, "approx": MAY_INSTANTIATED}.get(
+                initial, 0)
+            if causality == "parameter" and variability == "tunable":
+                flags |= MAY_STEP
+            what = (f"a {variability} parameter" if causality == "parameter"
+                    else _WHAT.get(causality, f"a {causality} variable"))
+            if not flags & MAY_INIT:
+                what += f" (initial = {initial})"
+        if vr >= 0:
+            kind = "Integer" if kind == "Enumeration" else kind
+            out[kind].append((vr, flags, f"{name} is {what}"))
+    return out
+
+
+#: above this value reference a type's table is left out (the shim then lets Python decide)
+_MAX_TABLE_VR = 1 << 16
+
+
+def _c_tables(rules: dict[str, list[tuple[int, int, str]]], c_str: Callable[[str], str]) -> str:
+    lines = []
+    for kind in _TYPES:
+        rows = [r for r in rules.get(kind, []) if r[0] < _MAX_TABLE_VR]
+        n = max((r[0] for r in rows), default=-1) + 1
+        if not rows:
+            lines.append(f"static const var_rule *const RULES_{kind.upper()} = NULL;")
+        else:
+            body = ",\n".join(f'  [{vr}] = {{{flags | 8}, "{c_str(why)}"}}'
+                               for vr, flags, why in sorted(rows))
+            lines.append(f"static const var_rule RULES_{kind.upper()}[{n}] = {{\n{body}\n}};")
+        lines.append(f"#define N_{kind.upper()} {n}u")
+    return "\n".join(lines)
+
+
 def generate(real_library: str, libpython_path: str, python_executable: str,
-             header_dir: Path | None = None) -> str:
-    """The C source of the shim of one FMU."""
+             header_dir: Path | None = None, model_description: bytes | str | None = None) -> str:
+    """The C source of the shim of one FMU (``model_description``: the FMU's
+    ``modelDescription.xml``, for the rules of ``fmi2Set*``; None: no variable is refused)."""
     header_dir = header_dir or fmi2_header_dir()
     funcs = parse_functions(header_dir / "fmi2FunctionTypes.h")
     template = _TEMPLATE.read_text()
 
     def c_str(s: str) -> str:
-        return s.replace("\\", "\\\\").replace('"', '\\"')
+        out = []
+        for b in s.encode("utf-8", "surrogateescape"):
+            ch = chr(b)
+            out.append("\\" + ch if ch in '\\"' else ch if 32 <= b < 127 else f"\\{b:03o}")
+        return "".join(out)
+
+    def c_msg(s: str) -> str:
+        return c_str(s.replace("%", "_"))  # the shim's messages are the logger's format
 
     subs = {
         "@POINTERS@": "\n".join(f"static {f.name}TYPE *p_{f.name};" for f in funcs),
         "@RESOLVE@": "\n".join(f'  p_{f.name} = ({f.name}TYPE *)dlsym(real, "{f.name}");'
                                for f in funcs),
         "@FORWARDERS@": "\n".join(f.definition() for f in funcs if f.name not in _HANDWRITTEN),
+        "@SET_RULES@": _c_tables(set_rules(model_description) if model_description else {},
+                                 c_msg),
         "@REAL_LIBRARY@": c_str(real_library),
         "@LIBPYTHON@": c_str(libpython_path),
         "@PYTHON_EXECUTABLE@": c_str(python_executable),
@@ -143,10 +238,11 @@ def c_compiler() -> str | None:
     return None
 
 
-def compile_shim(real_library: str, out: Path, cc: str | None = None) -> Path:
+def compile_shim(real_library: str, out: Path, cc: str | None = None,
+                 model_description: bytes | str | None = None) -> Path:
     """Compile the shim that forwards to ``real_library`` (a file name in the same folder) into
-    ``out``. Raises RuntimeError without a compiler or a shared libpython, or if compilation
-    fails."""
+    ``out``, with the ``fmi2Set*`` rules of ``model_description`` (see :func:`generate`).
+    Raises RuntimeError without a compiler or a shared libpython, or if compilation fails."""
     cc = cc or c_compiler()
     if cc is None:
         raise RuntimeError("no C compiler (set CC, or install cc/gcc/clang)")
@@ -161,7 +257,7 @@ def compile_shim(real_library: str, out: Path, cc: str | None = None) -> Path:
         raise RuntimeError(f"the shim source {_TEMPLATE} is missing: reinstall mrm-cosim")
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "shim.c"
-        src.write_text(generate(real_library, lib, sys.executable, header_dir))
+        src.write_text(generate(real_library, lib, sys.executable, header_dir, model_description))
         cmd = [*cc.split(), "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-Wall",
                "-I", str(header_dir), "-o", str(out), str(src), "-ldl", "-lpthread"]
         r = subprocess.run(cmd, capture_output=True, text=True)
