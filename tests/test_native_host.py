@@ -4,6 +4,10 @@ no ``LD_PRELOAD``. It instantiates with the resources URI, initializes, does 100
 every Real output, terminates, frees and returns from ``main``; the process must exit with 0
 (it exits through every library's destructors) and the outputs must equal fmpy's run of the same
 FMU. See ``docs/native_hosts.md``.
+
+``tests/native/fault_host.c`` runs the FMU error cases of issue 11 in such a host: the shim's
+fmi2Error (a NaN input, a bad parameter, with logging on and off), refused sets (S3) and calls
+after fmi2FreeInstance (C3); ``docs/fmu_errors.md``.
 """
 
 from __future__ import annotations
@@ -126,3 +130,115 @@ def test_without_a_c_compiler_the_build_keeps_pythonfmus_binary_and_says_so(monk
         binary = z.read("binaries/linux64/TrajectoryGenerator.so")
     assert "binaries/linux64/TrajectoryGenerator_pythonfmu.so" not in names
     assert b"_Py_NoneStruct" in binary  # pythonfmu's own, which needs libpython's symbols
+
+
+# --- FMU errors in a native host (docs/fmu_errors.md): fmi2Error, S3 and C3 from C ----------
+
+
+@pytest.fixture(scope="module")
+def fault_host(tmp_path_factory) -> Path:
+    return _compile("fault_host", tmp_path_factory.mktemp("native_faults"))
+
+
+def _run_faults(fault_host: Path, fmu_dir: Path, tmp_path: Path, ident: str, logging: bool,
+                ops: list[str]) -> tuple[list[tuple[str, int, str]], list[str], str]:
+    """Run ``ops`` (variable names in braces, see tests/native/fault_host.c) in the native
+    host; returns (op, status, value) per call, the log lines, and stderr. The host must exit 0."""
+    fmu = str(fmu_dir / f"{ident}.fmu")
+    md = fmpy.read_model_description(fmu)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    d = Path(fmpy.extract(fmu, unzipdir=tmp_path / "fmu"))
+    r = subprocess.run([str(fault_host), str(d / "binaries" / "linux64" / f"{ident}.so"),
+                        md.guid, (d / "resources").as_uri(), str(int(logging)),
+                        *(op.format(**vr) for op in ops)],
+                       capture_output=True, text=True, timeout=300, env=_native_env())
+    assert r.returncode == 0, f"rc {r.returncode}\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+    lines = r.stdout.splitlines()
+    assert lines[-1] == "done", r.stdout[-3000:]
+    calls = [(w[1], int(w[2]), w[3] if len(w) > 3 else "") for w in
+             (x.split() for x in lines if x.startswith("call "))]
+    assert len(calls) == len(ops), r.stdout
+    return calls, [x for x in lines if x.startswith("log ")], r.stderr
+
+
+def test_native_host_gets_fmi2error_refused_sets_and_survives_free_twice(fault_host, fmu_dir,
+                                                                        tmp_path):
+    """A NaN input: fmi2Error from doStep, the last outputs kept, fmi2Terminated; S3: setReal
+    of m1 and setInteger of n_sub refused with fmi2Error, nothing changed; fmi2Reset leaves the
+    error state; C3: a second fmi2FreeInstance and calls after free are refused on stderr."""
+    ops = ["inst", "setup", "enter", "exit", "setr:{tau_cmd_1}:0.01", "step:0:0.001",
+           "getr:{q_1}", "setr:{tau_cmd_1}:nan", "step:0.001:0.001", "step:0.002:0.001",
+           "getr:{q_1}", "terminated", "getr:{m1}", "setr:{m1}:5", "getr:{m1}",
+           "seti:{n_sub}:2", "geti:{n_sub}", "term", "reset", "setup", "enter", "exit",
+           "step:0:0.001", "free", "free", "step:0.001:0.001", "getr:{q_1}"]
+    calls, logs, stderr = _run_faults(fault_host, fmu_dir, tmp_path, "MRMPlant", True, ops)
+    assert [s for _, s, _ in calls] == [0] * 8 + [3, 3, 0, 0, 0, 3, 0, 3] + [0] * 9 + [3, 3]
+    assert calls[10][2] == calls[6][2] and math.isfinite(float(calls[6][2]))  # last outputs
+    assert calls[11][2] == "1"  # fmi2Terminated
+    assert calls[14][2] == calls[12][2] != "5"
+    errors = [x for x in logs if x.startswith("log [3] logStatusError: ")]
+    assert len(errors) == 4 and "input tau_cmd is not finite" in errors[0], logs
+    assert "fmi2DoStep at t = 0.002 s in the error state since: input tau_cmd" in errors[1]
+    assert "fmi2SetReal refused after initialization: m1 is a fixed parameter" in errors[2]
+    assert "fmi2SetInteger refused after initialization: n_sub is a fixed parameter" in errors[3]
+    told = [x for x in stderr.splitlines() if "not a live instance" in x]
+    assert [x.split(" on ")[0] for x in told] == ["mrm-cosim FMU shim: fmi2FreeInstance",
+                                                  "mrm-cosim FMU shim: fmi2DoStep",
+                                                  "mrm-cosim FMU shim: fmi2GetReal"], stderr
+
+
+@pytest.mark.parametrize("logging", [True, False])
+def test_native_host_bad_parameter_is_fmi2error_with_or_without_logging(logging, fault_host,
+                                                                        fmu_dir, tmp_path):
+    """m1 = -1: fmi2ExitInitializationMode returns fmi2Error whether logging is on or off (the
+    shim keeps pythonfmu's logger on and passes on only what the host asked for)."""
+    ops = ["inst", "setup", "enter", "setr:{m1}:-1", "exit", "step:0:0.001", "terminated",
+           "term", "free"]
+    calls, logs, _ = _run_faults(fault_host, fmu_dir, tmp_path, "MRMPlant", logging, ops)
+    assert [s for _, s, _ in calls] == [0, 0, 0, 0, 3, 3, 0, 0, 0]
+    if logging:
+        assert len(logs) == 2 and "parameter m1 = -1" in logs[0], logs
+    else:
+        assert logs == []
+
+
+def test_native_host_debug_logging_off_after_instantiate(fault_host, fmu_dir, tmp_path):
+    """fmi2SetDebugLogging(off) silences the instance; a wrong-type set is still fmi2Error."""
+    ops = ["inst", "nolog", "setup", "enter", "setb:{tau_cmd_1}:1", "exit", "step:0:0.001",
+           "free"]
+    calls, logs, _ = _run_faults(fault_host, fmu_dir, tmp_path, "MRMPlant", True, ops)
+    assert [s for _, s, _ in calls] == [0, 0, 0, 0, 3, 0, 3, 0]
+    assert logs == []
+
+
+def test_set_rules_follow_the_fmi_state_machine():
+    """The shim's fmi2Set* table (FMI 2.0 co-simulation): inputs always; a variable with
+    initial exact before and in initialization mode; approx only before it; tunable parameters
+    also after it; constants, calculated variables and the independent variable never."""
+    from mrm_cosim.fmi.native import MAY_INIT, MAY_INSTANTIATED, MAY_STEP, set_rules
+
+    def sv(name, vr, kind="Real", **attrs):
+        a = " ".join(f'{k}="{v}"' for k, v in attrs.items())
+        return f'<ScalarVariable name="{name}" valueReference="{vr}" {a}><{kind}/></ScalarVariable>'
+
+    md = ("<fmiModelDescription><ModelVariables>"
+          + sv("u", 0, causality="input") + sv("y", 1, causality="output", initial="exact")
+          + sv("z", 2, causality="output") + sv("p", 3, causality="parameter",
+                                                 variability="fixed")
+          + sv("k", 4, causality="parameter", variability="tunable")
+          + sv("c", 5, causality="parameter", variability="constant")
+          + sv("cp", 6, causality="calculatedParameter", variability="fixed")
+          + sv("x", 7, causality="local", initial="approx") + sv("t", 8, causality="independent")
+          + sv("n", 0, "Integer", causality="parameter", variability="fixed")
+          + sv("e", 1, "Enumeration", causality="input")
+          + "</ModelVariables></fmiModelDescription>")
+    rules = set_rules(md)
+    before = MAY_INSTANTIATED | MAY_INIT
+    assert [r[:2] for r in rules["Real"]] == [
+        (0, before | MAY_STEP), (1, before), (2, 0), (3, before), (4, before | MAY_STEP),
+        (5, 0), (6, 0), (7, MAY_INSTANTIATED), (8, 0)]
+    assert [r[2] for r in rules["Real"]][1:4] == ["y is an output", "z is an output (initial = "
+                                                  "calculated)", "p is a fixed parameter"]
+    assert rules["Integer"] == [(0, before, "n is a fixed parameter"),
+                                (1, before | MAY_STEP, "e is an input")]
+    assert rules["Boolean"] == rules["String"] == []

@@ -1,0 +1,143 @@
+/*
+ * A native FMI 2.0 host (no Python in the process, dlopen(RTLD_NOW | RTLD_LOCAL)) that runs a
+ * sequence of calls on one instance and prints the status of each: the FMU error cases of
+ * issue 11 from C (docs/fmu_errors.md).
+ *
+ *   fault_host SO GUID RESOURCES_URI LOGGING_ON OP...
+ *
+ * OPs: inst, setup, enter, exit, step:T:H, setr:VR:VALUE (VALUE may be nan), seti:VR:VALUE,
+ * setb:VR:VALUE, getr:VR, geti:VR, terminated (fmi2GetBooleanStatus), term, reset,
+ * nolog (fmi2SetDebugLogging off), free. A call prints "call OP STATUS [VALUE]", a log message
+ * "log [STATUS] CATEGORY: MESSAGE". After the last OP it prints "done" and returns 0 from main,
+ * so that the process exits through every library's destructors. Usage errors return 2, a
+ * missing symbol or library 3.
+ */
+#include <dlfcn.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+
+static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
+                   fmi2String category, fmi2String message, ...) {
+  va_list ap;
+  (void)env;
+  (void)name;
+  printf("log [%d] %s: ", (int)status, category ? category : "");
+  va_start(ap, message);
+  vprintf(message, ap);
+  va_end(ap);
+  printf("\n");
+  fflush(stdout);
+}
+
+#define SYM(T, n)                     \
+  T *n = (T *)dlsym(h, #n);           \
+  if (!n) {                           \
+    printf("missing %s\n", #n);       \
+    return 3;                         \
+  }
+
+int main(int argc, char **argv) {
+  if (argc < 5) {
+    fprintf(stderr, "usage: fault_host SO GUID RESOURCES_URI LOGGING_ON OP...\n");
+    return 2;
+  }
+  void *h = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
+  if (!h) {
+    printf("dlopen failed: %s\n", dlerror());
+    return 3;
+  }
+  SYM(fmi2InstantiateTYPE, fmi2Instantiate)
+  SYM(fmi2SetupExperimentTYPE, fmi2SetupExperiment)
+  SYM(fmi2EnterInitializationModeTYPE, fmi2EnterInitializationMode)
+  SYM(fmi2ExitInitializationModeTYPE, fmi2ExitInitializationMode)
+  SYM(fmi2DoStepTYPE, fmi2DoStep)
+  SYM(fmi2SetRealTYPE, fmi2SetReal)
+  SYM(fmi2SetIntegerTYPE, fmi2SetInteger)
+  SYM(fmi2SetBooleanTYPE, fmi2SetBoolean)
+  SYM(fmi2GetRealTYPE, fmi2GetReal)
+  SYM(fmi2GetIntegerTYPE, fmi2GetInteger)
+  SYM(fmi2GetBooleanStatusTYPE, fmi2GetBooleanStatus)
+  SYM(fmi2SetDebugLoggingTYPE, fmi2SetDebugLogging)
+  SYM(fmi2TerminateTYPE, fmi2Terminate)
+  SYM(fmi2ResetTYPE, fmi2Reset)
+  SYM(fmi2FreeInstanceTYPE, fmi2FreeInstance)
+  /* static: the FMU may keep the pointer until fmi2FreeInstance */
+  static fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
+  fmi2Boolean logging = atoi(argv[4]) ? fmi2True : fmi2False;
+  fmi2Component c = NULL;
+  for (int i = 5; i < argc; i++) {
+    char op[64];
+    double a = 0.0, b = 0.0;
+    const char *arg = strchr(argv[i], ':');
+    size_t n = arg ? (size_t)(arg - argv[i]) : strlen(argv[i]);
+    if (n >= sizeof op) return 2;
+    memcpy(op, argv[i], n);
+    op[n] = '\0';
+    unsigned vr = 0;
+    if (arg) {
+      vr = (unsigned)strtoul(arg + 1, NULL, 10);
+      a = strtod(arg + 1, NULL);
+      const char *second = strchr(arg + 1, ':');
+      if (second) b = strtod(second + 1, NULL);
+    }
+    fmi2ValueReference ref = vr;
+    fmi2Status st;
+    if (!strcmp(op, "inst")) {
+      c = fmi2Instantiate("native", fmi2CoSimulation, argv[2], argv[3], &cb, fmi2False, logging);
+      st = c ? fmi2OK : fmi2Fatal;
+    } else if (!strcmp(op, "setup")) {
+      st = fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0);
+    } else if (!strcmp(op, "enter")) {
+      st = fmi2EnterInitializationMode(c);
+    } else if (!strcmp(op, "exit")) {
+      st = fmi2ExitInitializationMode(c);
+    } else if (!strcmp(op, "step")) {
+      st = fmi2DoStep(c, a, b, fmi2True);
+    } else if (!strcmp(op, "setr")) {
+      fmi2Real v = b;
+      st = fmi2SetReal(c, &ref, 1, &v);
+    } else if (!strcmp(op, "seti")) {
+      fmi2Integer v = (fmi2Integer)b;
+      st = fmi2SetInteger(c, &ref, 1, &v);
+    } else if (!strcmp(op, "setb")) {
+      fmi2Boolean v = b != 0.0 ? fmi2True : fmi2False;
+      st = fmi2SetBoolean(c, &ref, 1, &v);
+    } else if (!strcmp(op, "getr")) {
+      fmi2Real v = 0.0;
+      st = fmi2GetReal(c, &ref, 1, &v);
+      printf("call %s %d %.17g\n", argv[i], (int)st, v);
+      continue;
+    } else if (!strcmp(op, "geti")) {
+      fmi2Integer v = 0;
+      st = fmi2GetInteger(c, &ref, 1, &v);
+      printf("call %s %d %d\n", argv[i], (int)st, (int)v);
+      continue;
+    } else if (!strcmp(op, "terminated")) {
+      fmi2Boolean v = fmi2False;
+      st = fmi2GetBooleanStatus(c, fmi2Terminated, &v);
+      printf("call %s %d %d\n", argv[i], (int)st, (int)v);
+      continue;
+    } else if (!strcmp(op, "nolog")) {
+      st = fmi2SetDebugLogging(c, fmi2False, 0, NULL);
+    } else if (!strcmp(op, "term")) {
+      st = fmi2Terminate(c);
+    } else if (!strcmp(op, "reset")) {
+      st = fmi2Reset(c);
+    } else if (!strcmp(op, "free")) {
+      fmi2FreeInstance(c); /* c is kept: the next calls use the freed instance */
+      st = fmi2OK;
+    } else {
+      fprintf(stderr, "unknown op %s\n", argv[i]);
+      return 2;
+    }
+    printf("call %s %d\n", argv[i], (int)st);
+    fflush(stdout);
+  }
+  printf("done\n");
+  fflush(stdout);
+  return 0;
+}
