@@ -13,6 +13,10 @@ Rules the adapters follow (each learned from a host; ``docs/fmu_errors.md`` has 
   as pythonfmu allows without an exception: a log line with status fmi2Error naming the problem,
   and ``fmi2Discard`` (with ``fmi2Terminated`` true) from every later ``fmi2DoStep`` until
   ``fmi2Reset`` (the *error state*). Outputs keep their last finite values.
+
+The FMU's native shim (``mrm_cosim.fmi.native``, when the build had a C compiler) turns that log
+line into fmi2Error for the call that logged it and keeps its own error state; it also refuses
+forbidden ``fmi2Set*`` calls before they reach Python. The checks here stay for FMUs without it.
 """
 
 from __future__ import annotations

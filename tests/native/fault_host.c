@@ -7,7 +7,9 @@
  *
  * OPs: inst, setup, enter, exit, step:T:H, setr:VR:VALUE (VALUE may be nan), seti:VR:VALUE,
  * setb:VR:VALUE, getr:VR, geti:VR, terminated (fmi2GetBooleanStatus), term, reset,
- * nolog (fmi2SetDebugLogging off), free. A call prints "call OP STATUS [VALUE]", a log message
+ * nolog (fmi2SetDebugLogging off), free, cycles:N (N more instances, each instantiated,
+ * initialized, stepped once, terminated and freed; prints the growth of the resident set
+ * size over the last N - N/10 of them, in bytes per cycle). A call prints "call OP STATUS [VALUE]", a log message
  * "log [STATUS] CATEGORY: MESSAGE". After the last OP it prints "done" and returns 0 from main,
  * so that the process exits through every library's destructors. Usage errors return 2, a
  * missing symbol or library 3.
@@ -17,6 +19,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 
 #include "fmi2Functions.h"
 
@@ -31,6 +34,16 @@ static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status sta
   va_end(ap);
   printf("\n");
   fflush(stdout);
+}
+
+static long rss_bytes(void) {
+  long pages = 0, resident = 0;
+  FILE *f = fopen("/proc/self/statm", "r");
+  if (f) {
+    if (fscanf(f, "%ld %ld", &pages, &resident) != 2) resident = 0;
+    fclose(f);
+  }
+  return resident * sysconf(_SC_PAGESIZE);
 }
 
 #define SYM(T, n)                     \
@@ -127,6 +140,27 @@ int main(int argc, char **argv) {
       st = fmi2Terminate(c);
     } else if (!strcmp(op, "reset")) {
       st = fmi2Reset(c);
+    } else if (!strcmp(op, "cycles")) {
+      long warm = (long)vr / 10, rss0 = 0;
+      st = fmi2OK;
+      for (long k = 0; k < (long)vr && st <= fmi2Warning; k++) {
+        if (k == warm) rss0 = rss_bytes();
+        fmi2Component d = fmi2Instantiate("cycle", fmi2CoSimulation, argv[2], argv[3], &cb,
+                                          fmi2False, logging);
+        if (!d) {
+          st = fmi2Fatal;
+          break;
+        }
+        st = fmi2SetupExperiment(d, fmi2False, 0.0, 0.0, fmi2False, 0.0);
+        if (st <= fmi2Warning) st = fmi2EnterInitializationMode(d);
+        if (st <= fmi2Warning) st = fmi2ExitInitializationMode(d);
+        if (st <= fmi2Warning) st = fmi2DoStep(d, 0.0, 1e-3, fmi2True);
+        if (st <= fmi2Warning) st = fmi2Terminate(d);
+        fmi2FreeInstance(d);
+      }
+      printf("call %s %d %.1f\n", argv[i], (int)st,
+             (double)(rss_bytes() - rss0) / (double)((long)vr - warm));
+      continue;
     } else if (!strcmp(op, "free")) {
       fmi2FreeInstance(c); /* c is kept: the next calls use the freed instance */
       st = fmi2OK;
