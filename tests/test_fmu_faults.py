@@ -129,6 +129,17 @@ def test_a_refused_set_changes_none_of_its_values(fmu_dir):
     assert "m1 is a fixed parameter" in _errors(got)[0] and "tau_cmd_1" not in _errors(got)[0]
 
 
+def test_a_step_after_terminate_is_refused(fmu_dir):
+    """FMI 2.0 allows no fmi2DoStep after fmi2Terminate (pythonfmu's slave would step on): the
+    shim refuses it with fmi2Error; inputs may still be set, outputs read, reset works."""
+    calls = INIT + [["exit"], ["step", 0.0, 1e-3], ["terminate"], ["set", {"tau_cmd_1": 0.1}],
+                    ["step", 1e-3, 1e-3], ["get", ["q_1"]], ["reset"], ["setup"], ["enter"],
+                    ["exit"], ["step", 0.0, 1e-3], ["free"]]
+    got = run_sequence(_fmu(fmu_dir, "MRMPlant"), calls)
+    _check_host(got, [OK] * 7 + [ERROR] + [OK] * 7)
+    assert _errors(got) == ["fmi2DoStep at t = 0.001 s after fmi2Terminate (fmi2Reset first)"]
+
+
 def test_free_twice_and_calls_after_free_are_refused(fmu_dir):
     """C3: a second fmi2FreeInstance is a no-op, every other call after it gets fmi2Error, one
     line on stderr each; the host lives (before the shim: "double free", SIGABRT)."""
