@@ -159,9 +159,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         sys.stdout.flush()
         sys.stderr.flush()
         code = 130 if res.interrupted else 1
-        if not res.interrupted:
-            # a pythonfmu FMU that failed can crash its host later, while Python cleans up;
-            # os._exit skips atexit, so the SSP's temporary folder goes first
+        if master.left_unfreed:
+            # an FMU that returned fmi2Fatal is left unfreed (Master._teardown) and a pythonfmu
+            # one can crash its host later, while Python cleans up; os._exit skips atexit, so
+            # the SSP's temporary folder goes first
             from mrm_cosim.cosim.ssp import cleanup_extracted
 
             cleanup_extracted()

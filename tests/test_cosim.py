@@ -3,6 +3,7 @@ errors, the command line, and agreement with the monolithic loop."""
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -292,6 +293,32 @@ def test_fmu_error_keeps_results_and_says_so(fmus, tmp_path):
     data = read_csv(tmp_path / "out" / "results.csv")
     assert len(data["time"]) == int(m[4]) == round(float(m[3]) / 1e-3) + 1
     assert np.all(np.isfinite(data["plant.q_1"]))
+
+
+def test_failed_instance_is_freed_and_the_host_lives_on(fmus, tmp_path):
+    """In a subprocess: after the plant's fmi2Error the master terminates and frees it (FMI 2.0
+    allows both), removes its temporary folder, and the same process runs a second scenario
+    and exits normally."""
+    p = _write(tmp_path, DIVERGE.format(plant=fmus / "MRMPlant.fmu"))
+    code = f"""
+import gc, tempfile
+from pathlib import Path
+from mrm_cosim.cosim import Master, load_scenario
+before = set(Path(tempfile.gettempdir()).iterdir())
+for k in range(2):
+    m = Master(load_scenario({str(p)!r}))
+    r = m.run()
+    assert r.stopped and "fmi2Error" in r.stopped, r.stopped
+    assert m.left_unfreed == (), m.left_unfreed
+    gc.collect()
+print("left behind:", len(set(Path(tempfile.gettempdir()).iterdir()) - before))
+"""
+    tmp = tmp_path / "tmp"  # the subprocess's own temporary folder: nothing else writes there
+    tmp.mkdir()
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300, env={**os.environ, "TMPDIR": str(tmp)})
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "left behind: 0" in r.stdout
 
 
 def test_ctrl_c_keeps_results(fmus, tmp_path):

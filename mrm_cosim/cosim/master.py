@@ -213,6 +213,7 @@ class _Instance:
                                modelIdentifier=info.model_identifier, instanceName=name)
         self.instantiated = False
         self.failed = False
+        self.fatal = False  # fmi2Fatal: the FMU may not be called again, not even freed
         self.in_r: list[tuple[int, int]] = []  # (vr, global slot of the driver)
         self.in_i: list[tuple[int, int]] = []
         self.out_r: list[tuple[int, int]] = []  # (vr, global slot)
@@ -250,6 +251,7 @@ class _Instance:
     def _check(self, status: int, what: str, t: float | None = None) -> None:
         if status > 1:
             self.failed = True
+            self.fatal = self.fatal or status >= 4
             at = f" at t = {t:.9g} s" if t is not None else ""
             log = "; ".join(m for m in self.logs if m.startswith(self.name + ":"))
             raise CosimError(f"{self.name}: {what} returned fmi2{_STATUS.get(status, status)}"
@@ -569,7 +571,7 @@ class Master:
         if stopped is not None and row:
             stopped += f"; results kept up to t = {t[-1]:.9g} s ({row} rows)"
         for d in tmpdirs:
-            if not any(i.failed for i in insts):
+            if not self.left_unfreed:
                 d.cleanup()
         return Results(t, cols, stopped, interrupted, wall, self.algorithm, list(self.order_used))
 
@@ -673,17 +675,28 @@ class Master:
             progress(self.stop_time, self.stop_time)
         return rows
 
+    #: names of instances left unfreed by the last run (they returned fmi2Fatal)
+    left_unfreed: tuple[str, ...] = ()
+
     def _teardown(self, insts: list[_Instance]) -> None:
-        """Terminate and free the instances that did not fail (a failed pythonfmu instance is
-        left alone: freeing it can crash the host)."""
+        """Terminate and free every instance, also one that returned fmi2Error or fmi2Discard
+        (FMI 2.0 allows terminate and free then, and the project's FMUs answer them;
+        docs/fmu_errors.md). One that returned fmi2Fatal is left alone: the standard forbids
+        any further call, and pythonfmu's binary can crash the host on a free after a Python
+        exception (issue 11)."""
         for inst in insts:
-            if not inst.instantiated or inst.failed:
+            if not inst.instantiated or inst.fatal:
                 continue
             try:
                 inst.slave.terminate()
-                inst.slave.freeInstance()
             except Exception:  # noqa: BLE001 - teardown must not hide the run's outcome
                 pass
+            try:
+                inst.slave.freeInstance()
+                inst.instantiated = False
+            except Exception:  # noqa: BLE001
+                pass
+        self.left_unfreed = tuple(i.name for i in insts if i.instantiated)
 
 
 def run_scenario(scenario: Scenario | str | Path, *, algorithm: str | None = None,
