@@ -60,7 +60,7 @@ def cmd_build(args: argparse.Namespace) -> int:
     from mrm_cosim.fmi.build import build_all
 
     _out(args.out, "folder", "--out")
-    for p in build_all(args.out):
+    for p in build_all(args.out, fmi_version=args.fmi):
         print(p)
     return 0
 
@@ -495,6 +495,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
     b = sub.add_parser("build", help="build the project's four FMUs")
     b.add_argument("--out", default="build/fmus", help="folder for the FMUs (default build/fmus)")
+    b.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+                   help="FMI version of the FMUs: 2 (default, pythonfmu) or 3 (pythonfmu3, "
+                        "docs/fmi_versions.md)")
     b.set_defaults(func=cmd_build)
     r = sub.add_parser("replay", help="drive the model open loop with a file's tau_cmd")
     r.add_argument("data", help="measurement file (.csv or .csv.gz, docs/measurements.md)")

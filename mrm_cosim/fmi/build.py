@@ -107,10 +107,26 @@ def add_native_shim(fmu: Path) -> bool:
     return True
 
 
-def build_fmu(script: str, out: Path, native_shim: bool = True) -> Path:
+#: the FMI versions :func:`build_all` can write (3: pythonfmu3, :mod:`mrm_cosim.fmi.build3`)
+FMI_VERSIONS = (2, 3)
+
+
+def _check_version(fmi_version: object) -> None:
+    from mrm_cosim.params import ParameterError
+
+    if fmi_version not in FMI_VERSIONS:
+        raise ParameterError(f"fmi_version = {fmi_version!r}: must be one of {FMI_VERSIONS}")
+
+
+def build_fmu(script: str, out: Path, native_shim: bool = True, fmi_version: int = 2) -> Path:
     from pythonfmu.builder import FmuBuilder
 
+    _check_version(fmi_version)
     src = fmus_dir() / script  # before the folder is made: nothing left behind on failure
+    if fmi_version == 3:
+        from mrm_cosim.fmi.build3 import build_fmu3
+
+        return build_fmu3(src, FMU_SCRIPTS[script], Path(out))
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         path = FmuBuilder.build_FMU(src, dest=tmp)
@@ -122,8 +138,11 @@ def build_fmu(script: str, out: Path, native_shim: bool = True) -> Path:
     return target
 
 
-def build_all(out: str | Path = "build/fmus", native_shim: bool = True) -> list[Path]:
+def build_all(out: str | Path = "build/fmus", native_shim: bool = True,
+              fmi_version: int = 2) -> list[Path]:
     """Build every FMU of :data:`FMU_SCRIPTS` into ``out``; returns their paths. ``native_shim``
-    adds the native-host shim (:func:`add_native_shim`) when a C compiler is present."""
+    adds the native-host shim (:func:`add_native_shim`) when a C compiler is present (FMI 2
+    only). ``fmi_version=3`` builds FMI 3.0 FMUs with pythonfmu3 (``docs/fmi_versions.md``)."""
+    _check_version(fmi_version)
     out = Path(out)
-    return [build_fmu(script, out, native_shim) for script in FMU_SCRIPTS]
+    return [build_fmu(script, out, native_shim, fmi_version) for script in FMU_SCRIPTS]

@@ -1,0 +1,330 @@
+"""FMI 3.0 twin of :mod:`mrm_cosim.fmi.slave`: :class:`MrmSlave3` and :func:`declare`.
+
+The adapter scripts of ``fmus/`` are written once, against :class:`mrm_cosim.fmi.slave.MrmSlave`;
+``mrm-cosim build --fmi 3`` (:func:`mrm_cosim.fmi.build3.fmi3_script`) derives each FMI 3.0
+script from its FMI 2 one by changing its import and its class line only, so that the class
+derives from :class:`MrmSlave3` (pythonfmu3). Both declare the same ports
+(:mod:`mrm_cosim.ports`) with the same names, value references, causalities, variabilities,
+start values, descriptions and units; FMI 2 ``Real`` becomes FMI 3 ``Float64`` and ``Integer``
+``Int32``. ``docs/fmi_versions.md`` lists what differs.
+
+Fault semantics are those of ``MrmSlave`` (``docs/fmu_errors.md``): **no exception ever leaves a
+slave method**. pythonfmu3 0.3.4's binary (``PySlaveInstance.cpp``) has the same
+``handle_py_exception`` as pythonfmu 0.7: it releases the instance, its class and its log queue
+without forgetting the pointers, then returns fmi3Fatal, so an exception would crash the host
+later. What pythonfmu3 lets Python choose:
+
+* ``do_step`` may return an object with a ``status`` (an :class:`~pythonfmu3.Fmi3StepResult`):
+  the binary returns that status from ``fmi3DoStep`` and copies ``terminateSimulation``. A failed
+  step (NaN input, diverged plant, bad step size, any step in the error state or before
+  initialization) therefore returns **fmi3Error**, the status FMI 3.0 (section 2.2.3) asks for
+  illegal arguments, with ``terminateSimulation`` true and ``lastSuccessfulTime`` the start of
+  the step;
+* every other entry point (``fmi3ExitInitializationMode``, ``fmi3Set*``, ``fmi3Get*``) returns
+  nothing to the binary, which answers fmi3OK: a bad parameter or a refused set is a log line
+  with status fmi3Error and the *error state*, so the next ``fmi3DoStep`` returns fmi3Error;
+* ``fmi3Reset`` makes a new Python instance (the error state ends).
+"""
+
+from __future__ import annotations
+
+import sys
+from abc import abstractmethod
+from collections.abc import Callable, Iterable, Mapping
+
+from pythonfmu3 import (
+    Float64,
+    Fmi3Causality,
+    Fmi3Initial,
+    Fmi3Slave,
+    Fmi3Status,
+    Fmi3StepResult,
+    Fmi3Variability,
+    Int32,
+)
+from pythonfmu3.unit import Unit
+
+from mrm_cosim.fmi.slave import _describe, instance_start_values, one_line
+from mrm_cosim.ports import Port
+
+__all__ = ["Fmi3Slave", "MrmSlave3", "declare"]
+
+_ARTICLE = {"output": "an output", "parameter": "a fixed parameter"}
+_OK = Fmi3StepResult()
+_FAILED = Fmi3StepResult(status=Fmi3Status.error, terminateSimulation=True)
+
+
+class _NamedUnit(Unit):
+    """A ``UnitDefinitions/Unit`` with its name only, as the FMI 2 build writes it (pythonfmu3's
+    :class:`~pythonfmu3.unit.Unit` always adds a ``BaseUnit``, which would claim the unit is
+    dimensionless)."""
+
+    def to_xml(self):
+        el = super().to_xml()
+        for child in list(el):
+            el.remove(child)
+        return el
+
+
+class _Float64(Float64):
+    """pythonfmu3's Float64 with start values written as ``repr`` (the shortest text that reads
+    back as the same double; pythonfmu3 writes 16 significant digits, which do not round-trip
+    every double, e.g. 0.1 + 0.2)."""
+
+    def get_start_str(self, value, formatter):
+        return repr(float(value)) if not self.dimensions else super().get_start_str(value,
+                                                                                    formatter)
+
+
+def declare(slave: Fmi3Slave, ports: Iterable[Port],
+            getters: Mapping[str, Callable[[], float]] | None = None) -> None:
+    """Create an attribute per port (its start value) and register it with pythonfmu3.
+
+    The same contract as :func:`mrm_cosim.fmi.slave.declare`: outputs ``initial="exact"``,
+    Real inputs continuous, Real outputs continuous and Integer outputs discrete, parameters
+    fixed, the description ``"<description> [<unit>]"``; a unit other than ``"1"`` is also the
+    variable's ``unit`` and an entry of ``UnitDefinitions``. The independent variable
+    ``time`` that FMI 3.0 requires comes last (the ports keep the FMI 2 value references).
+    """
+    getters = getters or {}
+    starts = instance_start_values(getattr(slave, "resources", None))
+    slave._mrm_in = {}
+    slave._mrm_out = {}
+    slave._mrm_fixed = {}
+    units: list[str] = []
+    for p in ports:
+        real = p.type != "Integer"
+        start = starts.get(p.name, p.start) if p.causality != "output" else p.start
+        setattr(slave, p.name, float(start) if real else int(start))
+        kw: dict = {"description": f"{p.description} [{p.unit}]"}
+        if p.name in getters:
+            kw["getter"] = getters[p.name]
+        if real and p.unit not in ("1", ""):
+            kw["unit"] = p.unit
+            if p.unit not in units:
+                units.append(p.unit)
+        if p.causality == "input":
+            kw.update(causality=Fmi3Causality.input, variability=Fmi3Variability.continuous)
+        elif p.causality == "output":
+            kw.update(causality=Fmi3Causality.output, initial=Fmi3Initial.exact,
+                      variability=Fmi3Variability.continuous if real
+                      else Fmi3Variability.discrete)
+        else:
+            kw.update(causality=Fmi3Causality.parameter, variability=Fmi3Variability.fixed)
+        var = (_Float64 if real else Int32)(p.name, **kw)
+        slave.register_variable(var)
+        vr = var.value_reference
+        if p.causality != "input":
+            slave._mrm_fixed[vr] = f"{p.name} is {_ARTICLE[p.causality]}"
+        if real and p.causality == "input":
+            slave._mrm_in[vr] = p.name
+        elif real and p.causality == "output" and p.name not in getters:
+            slave._mrm_out[vr] = p.name
+    # FMI 3.0 requires exactly one independent variable; declared after the ports so that their
+    # value references are those of the FMI 2 FMU. Its value: the end of the last step.
+    slave.time = 0.0
+    slave.register_variable(Float64("time", causality=Fmi3Causality.independent,
+                                    variability=Fmi3Variability.continuous,
+                                    description="simulation time [s]", unit="s"))
+    if "s" not in units:
+        units.append("s")
+    slave.register_units([_NamedUnit(u) for u in units if u not in slave.units])
+
+
+# the inputs and outputs by attribute name, the rest (parameters) through pythonfmu3
+def _fast_get(self: Fmi3Slave, vrs: list[int]) -> list[float]:
+    names = self._mrm_out  # noqa: SLF001
+    try:
+        return [float(getattr(self, names[vr])) for vr in vrs]
+    except KeyError:
+        return Fmi3Slave.get_float64(self, vrs)
+
+
+def _fast_set(self: Fmi3Slave, vrs: list[int], values: list[float]) -> None:
+    names = self._mrm_in  # noqa: SLF001
+    for vr, v in zip(vrs, values, strict=True):
+        name = names.get(vr)
+        if name is None:
+            Fmi3Slave.set_float64(self, [vr], [v])
+        else:
+            setattr(self, name, v)
+
+
+_EXIT_GUARDED: set[str] = set()  # binaries whose exit handler is registered (one per library)
+
+
+def guard_exit(resources: str | None, model_identifier: str) -> bool:
+    """Work around pythonfmu3's double release of its interpreter state at process exit.
+
+    pythonfmu3 0.3.4's binary (``PySlaveInstance.cpp``) has pythonfmu's bug of
+    ``docs/native_hosts.md``: a global ``std::shared_ptr<PyState>`` whose C++ destructor runs
+    in the exit handlers, and an ELF destructor (``onLibraryUnload``) that assigns nullptr to
+    the same, already destroyed, pointer in ``_dl_fini``, decrementing a word of freed heap.
+    pythonfmu3's ``PyState`` starts a thread, which keeps the library loaded after
+    ``dlclose``, so every host that loaded the FMU exits through this path; with numba's
+    imports of scipy's libgfortran the next ``free`` saw the broken bin: "corrupted
+    double-linked list", SIGABRT at exit, in 5 of 16 runs of instantiate/initialize/free of
+    RarkfEstimator in an fmpy host. The fix: at the Python host's exit (``atexit`` runs in
+    ``Py_Finalize``, before the C exit handlers) call the binary's exported
+    ``finalizePythonInterpreter``, which empties the pointer while it is alive, so that both
+    later releases find it empty. A native host that has no interpreter of its own is not
+    covered (pythonfmu3's binary needs libpython preloaded there; ``docs/fmi_versions.md``).
+    Returns whether the handler is registered for this binary.
+    """
+    if not resources or not sys.platform.startswith("linux"):
+        return False
+    import os
+    from pathlib import Path
+
+    so = Path(resources).parent / "binaries" / "x86_64-linux" / f"{model_identifier}.so"
+    key = str(so)
+    if key in _EXIT_GUARDED:
+        return True
+    import atexit
+    import ctypes
+
+    try:  # the library the host has loaded (RTLD_NOLOAD: never load a second copy)
+        lib = ctypes.CDLL(key, mode=os.RTLD_NOLOAD | os.RTLD_LAZY)
+        release = lib.finalizePythonInterpreter
+    except (OSError, AttributeError):
+        return False
+    release.restype = None
+    atexit.register(release)
+    _EXIT_GUARDED.add(key)
+    return True
+
+
+class MrmSlave3(Fmi3Slave):
+    """Base of the project's FMI 3.0 FMUs, the same interface as
+    :class:`mrm_cosim.fmi.slave.MrmSlave`: a subclass declares its ports in ``__init__``
+    (:func:`declare`), implements :meth:`start` and :meth:`step` (which may raise or return an
+    error message) and may override :meth:`read_real` to serve its Float64 outputs.
+
+    No metaclass is needed here: pythonfmu3's binary imports the script once
+    (``PyImport_ImportModule``) instead of executing it per instance as pythonfmu 0.7 does.
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        # Fmi3SlaveBase.__init__ sets author, description, ... to None on the instance, which
+        # would hide the adapter's class attributes from the model description
+        for k in ("author", "description", "version", "license", "copyright"):
+            v = getattr(type(self), k, None)
+            if v is not None:
+                setattr(self, k, v)
+        # the binary puts the resources folder in front of sys.path at every fmi3Instantiate
+        res = kwargs.get("resources")
+        while res and sys.path.count(res) > 1:
+            sys.path.remove(res)
+        guard_exit(res, type(self).__name__)
+        self._mrm_error: str | None = None
+        self._mrm_initialized = False
+        self._core = None
+
+    @abstractmethod
+    def start(self) -> None:
+        """Build the numerical core from the parameter attributes."""
+
+    @abstractmethod
+    def step(self, current_time: float, step_size: float) -> str | None:
+        """Advance the core by one communication step; an error message or None."""
+
+    def fail(self, message: str) -> None:
+        """Log ``message`` with fmi3Error and enter the error state (until fmi3Reset)."""
+        if self._mrm_error is None:
+            self._mrm_error = one_line(message)
+        self.log(one_line(message), Fmi3Status.error)
+
+    # --- the FMI entry points: none of them lets an exception out ---------------------------
+    def exit_initialization_mode(self):
+        self._mrm_initialized = True
+        try:
+            self.start()
+        except Exception as exc:  # noqa: BLE001 - see the module doc
+            self._core = None
+            self.fail(f"initialization failed: {_describe(exc)}")
+
+    def do_step(self, current_time, step_size):
+        if self._mrm_error is not None:
+            self.log(f"in the error state since: {self._mrm_error}", Fmi3Status.error)
+            return _FAILED
+        if self._core is None:
+            self.fail("fmi3DoStep before fmi3ExitInitializationMode")
+            return _FAILED
+        try:
+            msg = self.step(current_time, step_size)
+        except Exception as exc:  # noqa: BLE001
+            msg = f"step from t = {current_time:.6g} s failed: {_describe(exc)}"
+        if msg is None:
+            self.time = current_time + step_size
+            return _OK
+        self.fail(msg)
+        return _FAILED
+
+    def _set(self, setter: Callable, kind: str, vrs: list[int], values: list) -> None:
+        try:
+            if self._mrm_initialized:
+                fixed = self._mrm_fixed
+                refused = [fixed[vr] for vr in vrs if vr in fixed]
+                if refused:
+                    self.fail(f"fmi3Set{kind} refused after initialization: "
+                              f"{', '.join(refused)}")
+                    return
+            setter(self, vrs, values)
+        except Exception as exc:  # noqa: BLE001 - an unknown reference, a wrong type
+            self.fail(f"fmi3Set{kind} failed: {_describe(exc)}")
+
+    def set_float64(self, vrs, values):
+        self._set(_fast_set, "Float64", vrs, values)
+
+    def set_int32(self, vrs, values):
+        self._set(Fmi3Slave.set_int32, "Int32", vrs, values)
+
+    def set_int64(self, vrs, values):
+        self._set(Fmi3Slave.set_int64, "Int64", vrs, values)
+
+    def set_uint64(self, vrs, values):
+        self._set(Fmi3Slave.set_uint64, "UInt64", vrs, values)
+
+    def set_boolean(self, vrs, values):
+        self._set(Fmi3Slave.set_boolean, "Boolean", vrs, values)
+
+    def set_string(self, vrs, values):
+        self._set(Fmi3Slave.set_string, "String", vrs, values)
+
+    def _get(self, getter: Callable, kind: str, vrs: list[int], missing: object) -> list:
+        try:
+            return getter(self, vrs)
+        except Exception as exc:  # noqa: BLE001
+            # the binary reads exactly nValues items back: answer each reference
+            self.log(one_line(f"fmi3Get{kind} failed: {_describe(exc)}"), Fmi3Status.error)
+            return [missing] * len(vrs)
+
+    def read_real(self, vrs: list[int]) -> list[float]:
+        """Float64 values by reference (the outputs by attribute); a subclass may serve its
+        outputs faster."""
+        return _fast_get(self, vrs)
+
+    def get_float64(self, vrs):
+        try:
+            return self.read_real(vrs)
+        except Exception as exc:  # noqa: BLE001
+            self.log(one_line(f"fmi3GetFloat64 failed: {_describe(exc)}"), Fmi3Status.error)
+            return [float("nan")] * len(vrs)
+
+    def get_int32(self, vrs):
+        return self._get(Fmi3Slave.get_int32, "Int32", vrs, 0)
+
+    def get_int64(self, vrs):
+        return self._get(Fmi3Slave.get_int64, "Int64", vrs, 0)
+
+    def get_uint64(self, vrs):
+        import ctypes
+
+        return self._get(Fmi3Slave.get_uint64, "UInt64", vrs, ctypes.c_uint64(0))
+
+    def get_boolean(self, vrs):
+        return self._get(Fmi3Slave.get_boolean, "Boolean", vrs, False)
+
+    def get_string(self, vrs):
+        return self._get(Fmi3Slave.get_string, "String", vrs, "")
