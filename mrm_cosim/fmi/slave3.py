@@ -275,7 +275,14 @@ class MrmSlave3(Fmi3Slave):
             self.fail(f"fmi3Set{kind} failed: {_describe(exc)}")
 
     def set_float64(self, vrs, values):
-        self._set(_fast_set, "Float64", vrs, values)
+        # the hot path (several calls per step): _set's checks inlined, one frame fewer
+        try:
+            if self._mrm_initialized and not self._mrm_fixed.keys().isdisjoint(vrs):
+                self._set(_fast_set, "Float64", vrs, values)  # refuses and logs
+                return
+            _fast_set(self, vrs, values)
+        except Exception as exc:  # noqa: BLE001 - an unknown reference, a wrong type
+            self.fail(f"fmi3SetFloat64 failed: {_describe(exc)}")
 
     def set_int32(self, vrs, values):
         self._set(Fmi3Slave.set_int32, "Int32", vrs, values)
