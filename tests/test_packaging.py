@@ -1,5 +1,6 @@
 """The project as a stranger installs it: the package list is complete, and a wheel installed
-into a fresh virtual environment builds every FMU, which fmpy validates and runs there."""
+into a fresh virtual environment builds every FMU (FMI 2 and FMI 3), which fmpy validates and
+runs there."""
 
 from __future__ import annotations
 
@@ -62,6 +63,15 @@ def test_wheel_in_a_fresh_venv_builds_and_runs_every_fmu(tmp_path):
     assert sorted(p.name for p in out.glob("*.fmu")) == sorted(
         f"{m}.fmu" for m in FMU_SCRIPTS.values())
     r = subprocess.run([str(py), "-c", VALIDATE, str(out)], capture_output=True, text=True,
+                       timeout=600, cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr[-3000:]
+    assert len(r.stdout.splitlines()) == len(FMU_SCRIPTS)
+    # the FMI 3.0 FMUs too (pythonfmu3 is a dependency of the wheel)
+    out3 = tmp_path / "fmus3"
+    r = subprocess.run([str(env_dir / "bin" / "mrm-cosim"), "build", "--fmi", "3", "--out",
+                        str(out3)], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = subprocess.run([str(py), "-c", VALIDATE, str(out3)], capture_output=True, text=True,
                        timeout=600, cwd=tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr[-3000:]
     assert len(r.stdout.splitlines()) == len(FMU_SCRIPTS)
