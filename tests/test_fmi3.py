@@ -152,8 +152,8 @@ def test_trajectory_generator_equals_fmi2(fmu_dir, fmu3_dir):
 # --- faults: the status, the log line, and a host that lives --------------------------------
 # Runs FMI 3 calls on one instance with fmpy's FMU3Slave and prints each call's status and
 # value and every log line as JSON. Calls: ["instantiate"], ["enter"], ["exit"],
-# ["set", {name: value}], ["get", [names]], ["step", t, h], ["terminate"], ["reset"], ["gc"],
-# ["free"].
+# ["set", {name: value}], ["get", [names]], ["step", t, h], ["update_discrete_states"],
+# ["terminate"], ["reset"], ["gc"], ["free"].
 SEQUENCE3 = """
 import gc, json, sys
 import fmpy
@@ -186,6 +186,8 @@ def run(c):
                 else s.getFloat64([var[n].valueReference])[0] for n in c[1]]
     if op == "step":
         return list(s.doStep(currentCommunicationPoint=c[1], communicationStepSize=c[2]))
+    if op == "update_discrete_states":
+        return list(s.updateDiscreteStates())
     if op == "terminate":
         return s.terminate()
     if op == "reset":
@@ -288,6 +290,19 @@ def test_set_of_a_parameter_after_initialization_is_refused(fmu3_dir):
     assert got["calls"][5]["value"] == got["calls"][3]["value"] != [5.0]
     assert "fmi3SetFloat64 refused after initialization: m1 is a fixed parameter" in \
         _errors(got)[0]
+
+
+def test_event_mode_call_is_logged_not_fatal(fmu3_dir):
+    """fmi3UpdateDiscreteStates on an FMU that declares no event mode: pythonfmu3 forwards it
+    to Python, where it was an AttributeError (fmi3Fatal, stale pointers); now a log line, no
+    update, and the instance steps on."""
+    calls = [["instantiate"], ["enter"], ["exit"], ["update_discrete_states"],
+             ["step", 0.0, 1e-3], ["gc"], ["terminate"], ["free"]]
+    got = run_sequence3(str(fmu3_dir / "DecentralizedController.fmu"), calls)
+    _check_host(got, [OK] * 8)
+    assert got["calls"][3]["value"] == [False, False, False, False, False, 0.0]
+    assert _errors(got) == ["fmi3UpdateDiscreteStates is not supported: a co-simulation FMU "
+                            "without event mode"]
 
 
 SIMULATE_BAD = """

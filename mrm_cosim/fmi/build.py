@@ -6,6 +6,8 @@ pythonfmu writes no units, so the model description is rewritten with a ``UnitDe
 section and a ``unit`` on every Real variable (taken from the ``[unit]`` that ``declare`` puts at
 the end of each description). With a C compiler present, each FMU gets a native-host shim as its
 Linux binary (:func:`add_native_shim`, ``mrm_cosim.fmi.native``, ``docs/native_hosts.md``).
+``fmi_version=3`` builds FMI 3.0 FMUs with pythonfmu3 instead (:mod:`mrm_cosim.fmi.build3`,
+``docs/fmi_versions.md``).
 """
 
 from __future__ import annotations

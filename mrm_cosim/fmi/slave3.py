@@ -335,3 +335,28 @@ class MrmSlave3(Fmi3Slave):
 
     def get_string(self, vrs):
         return self._get(Fmi3Slave.get_string, "String", vrs, "")
+
+    # --- calls a co-simulation FMU without event mode does not support. pythonfmu3's binary
+    # forwards them to Python anyway, where Fmi3Slave has no such method: the AttributeError
+    # would be fmi3Fatal and the stale pointers of the module doc. Logged, answered empty.
+    def _unsupported(self, call: str) -> None:
+        self.log(f"{call} is not supported: a co-simulation FMU without event mode",
+                 Fmi3Status.error)
+
+    def update_discrete_states(self):
+        from pythonfmu3 import Fmi3UpdateDiscreteStatesResult
+
+        self._unsupported("fmi3UpdateDiscreteStates")
+        return Fmi3UpdateDiscreteStatesResult()
+
+    def get_event_indicators(self):
+        self._unsupported("fmi3GetEventIndicators")
+        return []
+
+    def get_continuous_state_derivatives(self):
+        self._unsupported("fmi3GetContinuousStateDerivatives")
+        return []
+
+    def get_nominals_of_continuous_states(self, size=0):
+        self._unsupported("fmi3GetNominalsOfContinuousStates")
+        return [1.0] * int(size)
