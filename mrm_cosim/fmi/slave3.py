@@ -44,12 +44,11 @@ from pythonfmu3 import (
 )
 from pythonfmu3.unit import Unit
 
-from mrm_cosim.fmi.slave import _describe, instance_start_values, one_line
+from mrm_cosim.fmi.slave import _ARTICLE, _describe, instance_start_values, one_line
 from mrm_cosim.ports import Port
 
 __all__ = ["Fmi3Slave", "MrmSlave3", "declare"]
 
-_ARTICLE = {"output": "an output", "parameter": "a fixed parameter"}
 _OK = Fmi3StepResult()
 _FAILED = Fmi3StepResult(status=Fmi3Status.error, terminateSimulation=True)
 
