@@ -69,7 +69,7 @@ def cmd_build(args: argparse.Namespace) -> int:
             load_arm(args.arm)
         except ParameterError as exc:
             raise UserError(str(exc)) from None
-    for p in build_all(args.out, arm_file=args.arm):
+    for p in build_all(args.out, arm_file=args.arm, fmi_version=args.fmi):
         print(p)
     return 0
 
@@ -532,6 +532,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--arm", default=None, metavar="ARM.toml",
                    help="arm file (docs/arm_file.md): the plant FMU is that N-joint arm, its "
                    "defaults the file's (default: the 2-DOF reference arm of docs/model.md)")
+    b.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+                   help="FMI version of the FMUs: 2 (default, pythonfmu) or 3 (pythonfmu3, "
+                        "docs/fmi_versions.md)")
     b.set_defaults(func=cmd_build)
     r = sub.add_parser("replay", help="drive the model open loop with a file's tau_cmd")
     r.add_argument("data", help="measurement file (.csv or .csv.gz, docs/measurements.md)")

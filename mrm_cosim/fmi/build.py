@@ -6,6 +6,8 @@ pythonfmu writes no units, so the model description is rewritten with a ``UnitDe
 section and a ``unit`` on every Real variable (taken from the ``[unit]`` that ``declare`` puts at
 the end of each description). With a C compiler present, each FMU gets a native-host shim as its
 Linux binary (:func:`add_native_shim`, ``mrm_cosim.fmi.native``, ``docs/native_hosts.md``).
+``fmi_version=3`` builds FMI 3.0 FMUs with pythonfmu3 instead (:mod:`mrm_cosim.fmi.build3`,
+``docs/fmi_versions.md``).
 """
 
 from __future__ import annotations
@@ -108,13 +110,29 @@ def add_native_shim(fmu: Path) -> bool:
     return True
 
 
+#: the FMI versions :func:`build_all` can write (3: pythonfmu3, :mod:`mrm_cosim.fmi.build3`)
+FMI_VERSIONS = (2, 3)
+
+
+def _check_version(fmi_version: object) -> None:
+    from mrm_cosim.params import ParameterError
+
+    if fmi_version not in FMI_VERSIONS:
+        raise ParameterError(f"fmi_version = {fmi_version!r}: must be one of {FMI_VERSIONS}")
+
+
 def build_fmu(script: str, out: Path, native_shim: bool = True,
-              resources: list[Path] | None = None) -> Path:
+              resources: list[Path] | None = None, fmi_version: int = 2) -> Path:
     """Build one adapter script into ``out``; ``resources`` are files the FMU carries in its
     ``resources/`` folder."""
     from pythonfmu.builder import FmuBuilder
 
+    _check_version(fmi_version)
     src = fmus_dir() / script  # before the folder is made: nothing left behind on failure
+    if fmi_version == 3:
+        from mrm_cosim.fmi.build3 import build_fmu3
+
+        return build_fmu3(src, FMU_SCRIPTS[script], Path(out), resources or [])
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         path = FmuBuilder.build_FMU(src, dest=tmp, project_files=resources or [])
@@ -127,7 +145,7 @@ def build_fmu(script: str, out: Path, native_shim: bool = True,
 
 
 def build_plant_for_arm(arm_file: str | Path, out: str | Path = "build/fmus",
-                        native_shim: bool = True) -> Path:
+                        native_shim: bool = True, fmi_version: int = 2) -> Path:
     """Build ``MRMPlant.fmu`` for the arm of ``arm_file`` (docs/arm_file.md) into ``out``: the
     file goes into the FMU's resources as ``arm.toml``, where the adapter reads it. The file is
     checked first (:func:`mrm_cosim.arm.load_arm` raises ParameterError listing every problem),
@@ -139,19 +157,23 @@ def build_plant_for_arm(arm_file: str | Path, out: str | Path = "build/fmus",
     with tempfile.TemporaryDirectory() as tmp:
         copy = Path(tmp) / ARM_RESOURCE
         shutil.copyfile(arm_file, copy)
-        return build_fmu("mrm_plant.py", Path(out), native_shim, resources=[copy])
+        return build_fmu("mrm_plant.py", Path(out), native_shim, resources=[copy],
+                         fmi_version=fmi_version)
 
 
 def build_all(out: str | Path = "build/fmus", native_shim: bool = True,
-              arm_file: str | Path | None = None) -> list[Path]:
+              arm_file: str | Path | None = None, fmi_version: int = 2) -> list[Path]:
     """Build every FMU of :data:`FMU_SCRIPTS` into ``out``; returns their paths. ``native_shim``
-    adds the native-host shim (:func:`add_native_shim`) when a C compiler is present. With
-    ``arm_file`` the plant is that arm's (:func:`build_plant_for_arm`)."""
+    adds the native-host shim (:func:`add_native_shim`) when a C compiler is present (FMI 2
+    only). With ``arm_file`` the plant is that arm's (:func:`build_plant_for_arm`).
+    ``fmi_version=3`` builds FMI 3.0 FMUs with pythonfmu3 (``docs/fmi_versions.md``)."""
+    _check_version(fmi_version)
     out = Path(out)
     if arm_file is not None:
         from mrm_cosim.arm import load_arm
 
         load_arm(arm_file)  # refused before anything is built
-    return [build_plant_for_arm(arm_file, out, native_shim)
+    return [build_plant_for_arm(arm_file, out, native_shim, fmi_version)
             if arm_file is not None and script == "mrm_plant.py"
-            else build_fmu(script, out, native_shim) for script in FMU_SCRIPTS]
+            else build_fmu(script, out, native_shim, fmi_version=fmi_version)
+            for script in FMU_SCRIPTS]
