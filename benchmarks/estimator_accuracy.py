@@ -5,18 +5,18 @@ parameters, the best-tuned second-order low-pass (grid over omega, zeta, tuned p
 per joint), the ratios of the issue's targets, and the median per-step time of
 ``TorqueEstimator.step`` for each method. ``--closed-loop SECONDS`` also evaluates the paper's
 closed-loop scenario (``mrm_cosim.monolithic.run_closed_loop(SECONDS)``, RARKF with the default
-parameters in the loop; every method then runs offline over its recorded samples). ``--tune``
-repeats the grid searches behind the defaults of ``EstimatorParams`` (documented in its module
-docstring) on every data set evaluated.
+parameters in the loop; every method then runs offline over its recorded samples).
+``--fmu-timing`` times one ``fmi2DoStep`` of the estimator FMU (the < 50 us target of issue
+12). The defaults are not tuned on these data sets: they are chosen on the training set of
+``benchmarks/estimator_crossval.py --set train --tune``.
 
-Usage: ``python benchmarks/estimator_accuracy.py [--closed-loop 80] [--tune] [--data PATH]``
+Usage: ``python benchmarks/estimator_accuracy.py [--closed-loop 80] [--fmu-timing] [--data PATH]``
 """
 
 from __future__ import annotations
 
 import argparse
 import gzip
-import itertools
 import math
 import sys
 import time
@@ -88,47 +88,39 @@ def _joints(d) -> dict[int, tuple[np.ndarray, ...]]:
     }
 
 
-def tune(datasets: dict[str, dict], h: float) -> None:
-    """Grid searches behind the defaults; objective: the worst ratio to the best low-pass over
-    every (data set, joint)."""
-    sets = {(name, j): v for name, d in datasets.items() for j, v in _joints(d).items()}
-    print(
-        "\nTuning on "
-        + ", ".join(datasets)
-        + " (objective: the worst (data set, joint) ratio to its own best-tuned low-pass)"
-    )
-    tm = {k: estimate(0, *v[:3])[1] for k, v in sets.items()}
-    best = {}
-    for k, v in sets.items():
-        best[k] = min(
-            rms(lowpass(tm[k], 2 * math.pi * f, z, h) - v[3]) for f in LP_F for z in LP_ZETA
-        )
-    for m, names, values in (
-        (
-            4,
-            ("W", "V", "rho", "sigma"),
-            (
-                (1e-8, 1e-7, 1e-6, 1e-5),
-                (0.02, 0.026, 0.032, 0.04),
-                (0.0, 0.3, 1.0, 10.0, 100.0),
-                (0.0, 2.0, 2.5, 3.0),
-            ),
-        ),
-        (
-            5,
-            ("W5", "V5", "rho5", "sigma5"),
-            ((3e-5, 1e-4, 3e-4), (5e-4, 1e-3, 2e-3), (3.0, 10.0, 30.0), (1.0, 2.0, 5.0)),
-        ),
-    ):
-        res = []
-        for vals in itertools.product(*values):
-            kw = dict(zip(names, vals, strict=True))
-            r = {k: rms(estimate(m, *v[:3], **kw)[0] - v[3]) / best[k] for k, v in sets.items()}
-            res.append((max(r.values()), kw, r))
-        res.sort(key=lambda t: t[0])
-        for worst, kw, r in res[:5]:
-            ratios = " ".join(f"{n}{j} {x:.3f}" for (n, j), x in r.items())
-            print(f"  method {m}: {kw}: worst {worst:.3f} ({ratios})")
+def fmu_step_time(method: int, d, n: int = 3000) -> float:
+    """Median wall time of one ``fmi2DoStep`` of the estimator FMU (built into a temporary
+    folder), fed the reference experiment's joint-1 samples, through fmpy."""
+    import tempfile
+
+    import fmpy
+    from fmpy.fmi2 import FMU2Slave
+
+    from mrm_cosim.fmi.build import build_fmu
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = str(build_fmu("rarkf_estimator.py", Path(tmp)))
+        md = fmpy.read_model_description(path)
+        s = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(path),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="t")
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        s.instantiate()
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.setInteger([vr["method"]], [method])
+        s.exitInitializationMode()
+        ins = [vr[c] for c in ("theta_meas", "q_meas", "current")]
+        cols = [d[c][:n].tolist() for c in ("theta_meas_1", "q_meas_1", "current_1")]
+        t = np.empty(n)
+        clock = time.perf_counter
+        for k in range(n):
+            s.setReal(ins, [cols[0][k], cols[1][k], cols[2][k]])
+            t0 = clock()
+            s.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
+            t[k] = clock() - t0
+        s.terminate()
+        s.freeInstance()
+    return float(np.median(t))
 
 
 def evaluate(d, label: str, timing: bool) -> dict[int, dict[str, float]]:
@@ -185,7 +177,8 @@ def evaluate(d, label: str, timing: bool) -> dict[int, dict[str, float]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DATA)
-    ap.add_argument("--tune", action="store_true", help="repeat the tuning grids (minutes)")
+    ap.add_argument("--fmu-timing", action="store_true",
+                    help="also time one fmi2DoStep of the estimator FMU (methods 4, 5)")
     ap.add_argument(
         "--closed-loop",
         type=float,
@@ -199,9 +192,10 @@ def main() -> None:
     datasets: dict[str, dict] = {"reference": {n: d[n] for n in d.dtype.names}}
     p = EstimatorParams()
     print(
-        f"defaults: W={p.W:g} V={p.V:g} rho={p.rho:g} sigma={p.sigma:g} | low-pass "
-        f"f={p.omega / 2 / math.pi:g} Hz zeta={p.zeta:g} | method 5: W5={p.W5:g} V5={p.V5:g}"
-        f" rho5={p.rho5:g} sigma5={p.sigma5:g} A_ke={p.A_ke:g} ke_adapt={p.ke_adapt}"
+        f"defaults: T_adapt={p.T_adapt:g} s nis_target={p.nis_target:g} "
+        f"nis_target5={p.nis_target5:g} f {p.f_min:g}..{p.f_max:g} Hz (start {p.f_init:g}) "
+        f"rho={p.rho:g} sigma_tau={p.sigma_tau:g} beta_min={p.beta_min:g} | low-pass "
+        f"f={p.omega / 2 / math.pi:g} Hz zeta={p.zeta:g} | A_ke={p.A_ke:g} ke_adapt={p.ke_adapt}"
     )
     evaluate(datasets["reference"], f"Reference experiment {args.data.name}", timing=True)
     if args.closed_loop > 0:
@@ -219,8 +213,10 @@ def main() -> None:
             "run offline on its recorded samples (method 4 = the loop's own tau_hat)",
             timing=False,
         )
-    if args.tune:
-        tune(datasets, p.h_s)
+    if args.fmu_timing:
+        for m in (4, 5):
+            print(f"median fmi2DoStep, estimator FMU, method {m}: "
+                  f"{fmu_step_time(m, datasets['reference']) * 1e6:.1f} us")
 
 
 if __name__ == "__main__":

@@ -173,3 +173,98 @@ class SinusoidTrajectory:
             v = np.array([self.joint(i, float(t)) for t in time]).reshape(-1, 3)
             out[f"q_d_{i}"], out[f"q_d_dot_{i}"], out[f"q_d_ddot_{i}"] = v.T
         return out
+
+
+# --------------------------------------------------------------------------------------------
+# Excitations for offline experiments (estimator cross-validation, synthetic measurements)
+
+#: excitation kinds of :func:`excitation`
+EXCITATIONS: tuple[str, ...] = (
+    "sines_slow",
+    "sines_fast",
+    "point_to_point",
+    "chirp",
+    "low_torque",
+    "payload_change",
+)
+
+
+def _smooth_step(u: np.ndarray) -> np.ndarray:
+    """Quintic smooth step ``10 u^3 - 15 u^4 + 6 u^5`` on ``clip(u, 0, 1)`` (zero rate and
+    acceleration at both ends)."""
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
+
+
+def excitation(kind: str, t: np.ndarray, seed: int, amplitude: float = 1.0) -> np.ndarray:
+    """Desired link angles (N x 2, rad) of one excitation kind, started smoothly from 0.
+
+    Parameters
+    ----------
+    kind : str
+        One of :data:`EXCITATIONS`:
+
+        * ``sines_slow``: three sinusoids per joint at 0.05..0.4 Hz, 0.5 / 0.6 rad in all
+          (the reference experiment's kind, slower);
+        * ``sines_fast``: three sinusoids at 0.4..1.2 Hz, 0.25 / 0.3 rad (motor speeds of
+          100..250 rad/s, torques with fast content);
+        * ``point_to_point``: quintic moves of 0.5..1.2 s between random targets within
+          +-0.6 rad, each followed by a rest of 0.3..1.2 s (the speed crosses zero and the torque
+          is static during the rests);
+        * ``chirp``: a linear chirp 0.05 -> 2 Hz over the run, amplitude falling as
+          ``1 / (1 + (f / 0.5 Hz)^2)`` from 0.4 rad so that the acceleration stays bounded;
+        * ``low_torque``: 0.04..0.08 rad sinusoids at 0.1..0.6 Hz about the hanging position
+          (gravity and inertial torques of a few percent of the others);
+        * ``payload_change``: as ``sines_slow``; the payload change itself is a property of
+          the run (``synthesize(..., payload_change=...)``).
+    t : ndarray
+        Sample times (s), starting at 0.
+    seed : int
+        Seed of the random frequencies, phases, amplitudes and targets.
+    amplitude : float
+        Factor on every angle.
+
+    Returns
+    -------
+    ndarray
+        ``q_d`` (N x 2), ramped in over the first second (quintic smooth step) so that the arm
+        starts from hanging rest without a jump.
+    """
+    if kind not in EXCITATIONS:
+        raise ParameterError(f"unknown excitation {kind!r}; known: {', '.join(EXCITATIONS)}")
+    t = np.asarray(t, dtype=float)
+    rng = np.random.default_rng([int(seed), EXCITATIONS.index(kind)])
+    q = np.zeros((len(t), 2))
+    dur = float(t[-1]) if len(t) else 0.0
+
+    def sines(amps: tuple[float, float], f_lo: float, f_hi: float) -> None:
+        for j, amp in enumerate(amps):
+            f = rng.uniform(f_lo, f_hi, 3)
+            ph = rng.uniform(0.0, 2.0 * np.pi, 3)
+            a = amp * rng.dirichlet(np.ones(3))
+            for ak, fk, pk in zip(a, f, ph, strict=True):
+                q[:, j] += ak * (np.sin(2.0 * np.pi * fk * t + pk) - np.sin(pk))
+
+    if kind in ("sines_slow", "payload_change"):
+        sines((0.5, 0.6), 0.05, 0.4)
+    elif kind == "sines_fast":
+        sines((0.25, 0.3), 0.4, 1.2)
+    elif kind == "low_torque":
+        sines((0.04, 0.08), 0.1, 0.6)
+    elif kind == "chirp":
+        f0, f1 = 0.05, 2.0
+        ft = f0 + (f1 - f0) * t / max(dur, 1e-9)  # instantaneous frequency
+        phase = 2.0 * np.pi * (f0 * t + 0.5 * (f1 - f0) * t * t / max(dur, 1e-9))
+        for j, amp in enumerate((0.4, 0.4)):
+            ph = rng.uniform(0.0, 2.0 * np.pi)
+            q[:, j] = amp / (1.0 + (ft / 0.5) ** 2) * (np.sin(phase + ph) - np.sin(ph))
+    else:  # point_to_point
+        for j in range(2):
+            tk, prev = 1.0, 0.0
+            while tk < dur:
+                move = rng.uniform(0.5, 1.2)
+                rest = rng.uniform(0.3, 1.2)
+                target = rng.uniform(-0.6, 0.6)
+                q[:, j] += (target - prev) * _smooth_step((t - tk) / move)
+                prev, tk = target, tk + move + rest
+    return amplitude * q * _smooth_step(t)[:, None]

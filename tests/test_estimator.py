@@ -147,9 +147,10 @@ def _accuracy(data, j: int) -> tuple[float, float, float, float]:
 
 
 def test_accuracy_ordering_on_the_reference_data(ref):
-    # the targets with the default parameters; the best low-pass reaches its first-order
-    # limit (zeta >> 1) here, 0.121 / 0.0755 Nm; measured ratios rarkf 0.888 / 0.957, method 5
-    # 0.18 / 0.21 (params.py docstring)
+    # the targets with the default parameters (chosen on other, synthetic runs:
+    # benchmarks/estimator_crossval.py); the best low-pass reaches its first-order limit
+    # (zeta >> 1) here, 0.121 / 0.0755 Nm; measured ratios rarkf 0.865 / 0.869, method 5
+    # 0.153 / 0.221 (params.py docstring)
     for j in (1, 2):
         e_kf, e_rk, e_m5, best = _accuracy(ref, j)
         assert e_m5 <= 0.5 * best, (j, e_m5, best)
@@ -159,8 +160,7 @@ def test_accuracy_ordering_on_the_reference_data(ref):
 
 def test_accuracy_ordering_in_the_paper_closed_loop():
     # the same targets on the paper's closed-loop scenario (RARKF with the defaults in the loop),
-    # 20 s; measured ratios rarkf 0.90 / 0.81, method 5 0.42 / 0.35 (0.89 / 0.80 and 0.34 / 0.35
-    # over 80 s)
+    # 20 s; measured ratios rarkf 0.866 / 0.786, method 5 0.292 / 0.270
     from mrm_cosim.monolithic import run_closed_loop
 
     res = run_closed_loop(20.0)
@@ -175,14 +175,15 @@ def test_accuracy_ordering_in_the_paper_closed_loop():
 
 
 def test_method5_learns_an_unknown_ripple(ref):
-    # no ripple model at all: the RLS refinement must find A_ke ~ 8e-5 rad by itself
+    # no ripple model at all: the RLS refinement (ke_adapt = 1, off by default since the
+    # data-sheet model is better when it is right) must find A_ke ~ 8e-5 rad by itself
     args = (ref["theta_meas_2"], ref["q_meas_2"], ref["current_2"])
-    est = TorqueEstimator(method=5, A_ke=0.0)
+    est = TorqueEstimator(method=5, A_ke=0.0, ke_adapt=1)
     for a in zip(*(x.tolist() for x in args), strict=True):
         est.step(*a)
     assert math.hypot(est.ke_a, est.ke_b) == pytest.approx(8e-5, rel=0.1)
     rk = estimate(4, *args)[0]
-    m5 = estimate(5, *args, A_ke=0.0)[0]
+    m5 = estimate(5, *args, A_ke=0.0, ke_adapt=1)[0]
     assert _rms(m5 - ref["tau_f_2"]) < 0.5 * _rms(rk - ref["tau_f_2"])
 
 
@@ -198,6 +199,74 @@ def test_estimate_equals_the_step_loop_and_first_output_is_tau_meas(ref):
             assert th[0] == tm[0]
 
 
+# --- noise model from the sensor specifications, adaptation (docs/model.md section 6.1) ------
+
+#: an arm unlike the reference in every data-sheet value the estimator takes
+OTHER_ARM = dict(gamma=120.0, k_f0=4000.0, k_w0=0.7, A_ke=6e-5, phi_ke=0.4, N_m=8192.0,
+                 N_l=65536.0, h_s=0.0005, K_t=0.045, sigma_i=0.01, lsb_i=0.001)
+
+
+@pytest.fixture(scope="module")
+def other_run():
+    from mrm_cosim.diagnosis.synth import synthesize
+    from mrm_cosim.params import ArmParams
+
+    arm = ArmParams().replace(**OTHER_ARM)
+    return arm, synthesize(None, seed=3, duration=4.0, arm=arm, reference="sines_slow",
+                           nominal=arm)
+
+
+def test_from_arm_takes_the_data_sheet_and_shares_its_definitions():
+    from dataclasses import fields
+
+    from mrm_cosim.estimator.params import ARM_FIELDS
+    from mrm_cosim.params import ArmParams
+
+    arm_f = {f.name: f for f in fields(ArmParams)}
+    for f in fields(EstimatorParams):
+        if f.name in ARM_FIELDS:
+            assert f.default == arm_f[f.name].default and f.metadata == arm_f[f.name].metadata
+    assert {"N_m", "N_l", "sigma_i", "lsb_i", "K_t", "h_s", "gamma", "k_f0", "A_ke"} <= set(
+        ARM_FIELDS
+    )
+    p = EstimatorParams.from_arm(ArmParams().replace(**OTHER_ARM), method=5)
+    assert all(getattr(p, k) == v for k, v in OTHER_ARM.items()) and p.method == 5
+
+
+@pytest.mark.parametrize("method", [4, 5])
+def test_measurement_variance_from_the_specs_matches_the_data(other_run, method):
+    # the spec-derived V (quantization Delta^2/12 of both encoders through the local stiffness,
+    # plus the ripple for method 4) against the actual error of the measurement the filter sees
+    arm, d = other_run
+    est = TorqueEstimator(EstimatorParams.from_arm(arm, method=method))
+    th, q, cur = (d[c + "_2"].tolist() for c in ("theta_meas", "q_meas", "current"))
+    tf = d["tau_f_2"]
+    ratio = []
+    for k in range(len(th)):
+        est.step(th[k], q[k], cur[k])
+        y = est._ty if method == 5 else est.tau_meas
+        if k > len(th) // 4:  # moving: quantization is white there
+            ratio.append((y - tf[k]) ** 2 / est.V)
+    assert 0.7 <= float(np.mean(ratio)) <= 1.4, float(np.mean(ratio))
+
+
+def test_adaptation_lowers_the_bandwidth_on_noise_and_raises_it_on_a_fast_torque():
+    rng = np.random.default_rng(5)
+    n = 3000
+    t = np.arange(n) * P.h_s
+    d_l = 2 * math.pi / P.N_l
+    out = {}
+    for name, tau in (("still", np.full(n, 1.0)), ("fast", 2.0 * np.sin(2 * math.pi * 15 * t))):
+        q = 0.2 + np.cumsum(rng.normal(0.0, 3 * d_l, n))  # the link wanders: white quantization
+        theta = P.gamma * (np.array([phi(float(x), *COMP) for x in tau]) + q)
+        qm = d_l * np.round(q / d_l)
+        est = TorqueEstimator(method=4, A_ke=0.0)  # V: the quantization the data hold
+        for k in range(n):
+            est.step(float(theta[k]), float(qm[k]), 0.0)
+        out[name] = math.exp(est.log_omega) / (2 * math.pi)
+    assert out["still"] < 0.5 * P.f_init < 2.0 * P.f_init < out["fast"], out
+
+
 # --- parameters -------------------------------------------------------------------------------
 
 
@@ -206,9 +275,15 @@ def test_estimate_equals_the_step_loop_and_first_output_is_tau_meas(ref):
     [
         ({"method": 9}, "parameter method = 9"),
         ({"method": 2.5}, "parameter method"),
-        ({"V": 0.0}, "parameter V = 0.0"),
-        ({"V": -1.0}, "parameter V"),
-        ({"W": float("nan")}, "parameter W = nan"),
+        ({"N_m": 0.0}, "parameter N_m = 0.0"),
+        ({"N_l": 0.5}, "parameter N_l = 0.5"),
+        ({"sigma_i": -0.01}, "parameter sigma_i = -0.01"),
+        ({"lsb_i": 0.0}, "parameter lsb_i = 0.0"),
+        ({"K_t": float("nan")}, "parameter K_t = nan"),
+        ({"h_s": 0.0}, "parameter h_s = 0.0"),
+        ({"T_adapt": -1.0}, "parameter T_adapt"),
+        ({"f_min": 200.0}, "parameters f_min = 200.0 and f_max"),
+        ({"beta_min": 0.5}, "parameter beta_min"),
         ({"rho": -1.0}, "parameter rho"),
         ({"zeta": 0.0}, "parameter zeta"),
         ({"omega": 5000.0}, "parameter omega"),
@@ -294,6 +369,8 @@ def test_fmu_equals_in_process_estimator(est_fmu, ref, method):
     s.freeInstance()
 
 
-@pytest.mark.parametrize(("name", "value"), [("method", "9"), ("V", "0.0"), ("W", "nan")])
+@pytest.mark.parametrize(
+    ("name", "value"), [("method", "9"), ("N_m", "0.0"), ("sigma_i", "-0.02"), ("K_t", "nan")]
+)
 def test_fmu_bad_parameter_gives_error_status_naming_it(est_fmu, name, value):
     assert_bad_parameter_reported(est_fmu, name, value)

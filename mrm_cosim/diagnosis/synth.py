@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mrm_cosim.params import EFFECT_NAMES, ArmParams, Effects, pack
+from mrm_cosim.params import EFFECT_NAMES, IDX, ArmParams, Effects, pack
 from mrm_cosim.plant.dynamics import link_terms
 from mrm_cosim.plant.stepper import PlantStepper
 
@@ -83,12 +83,19 @@ def trajectory(t: np.ndarray, seed: int) -> np.ndarray:
 
 def synthesize(effects: list[str] | None = None, amplitude: float = 1.0, seed: int = 0,
                duration: float = 60.0, arm: ArmParams | None = None,
-               extra: dict[str, float] | None = None, stepper=None) -> dict[str, np.ndarray]:
+               extra: dict[str, float] | None = None, stepper=None,
+               reference: str | None = None, nominal: ArmParams | None = None,
+               payload_change: tuple[float, float] | None = None) -> dict[str, np.ndarray]:
     """Run the closed-loop experiment; returns the measurement columns plus the true signals.
 
     ``stepper`` (optional) builds the plant from ``(arm, effects)`` instead of
     :class:`~mrm_cosim.plant.stepper.PlantStepper` (``advance`` and ``outputs`` as there): the
     alternative-form data of :mod:`~mrm_cosim.diagnosis.alien` are made this way.
+    ``reference`` (optional) is an excitation kind of :func:`mrm_cosim.trajectory.excitation`
+    (seeded with ``seed``) instead of this module's sums of sinusoids; ``nominal`` is the arm
+    whose gravity the controller feeds forward (default: the reference arm, ``ArmParams()``);
+    ``payload_change = (t_c, m_p)`` sets the payload mass to ``m_p`` kg at ``t_c`` s (the
+    controller is not told).
     """
     arm = (arm or ArmParams()).replace(seed=float(seed))
     fields: dict[str, float] = {}
@@ -103,8 +110,15 @@ def synthesize(effects: list[str] | None = None, amplitude: float = 1.0, seed: i
     st = PlantStepper(arm, eff, np.zeros(10)) if stepper is None else stepper(arm, eff)
     n = int(round(duration / arm.h_s)) + 1
     t = np.arange(n) * arm.h_s
-    qd = trajectory(t, seed)
-    nominal = pack(ArmParams())  # the controller knows only the nominal model
+    if reference is None:
+        qd = trajectory(t, seed)
+    else:
+        from mrm_cosim.trajectory import excitation
+
+        qd = excitation(reference, t, seed)
+    # the controller knows only the nominal model
+    nominal = pack(ArmParams() if nominal is None else nominal)
+    k_change = n if payload_change is None else int(round(payload_change[0] / arm.h_s))
     g = arm.gamma
     kp, kd = 400.0, 12.0  # link-side PD on theta/gamma, Nm/rad and Nm s/rad
     cols = {k: np.empty(n) for k in ("tau_cmd_1", "tau_cmd_2", "current_1", "current_2",
@@ -117,6 +131,8 @@ def synthesize(effects: list[str] | None = None, amplitude: float = 1.0, seed: i
     alpha = math.exp(-2 * math.pi * 150.0 * arm.h_s)  # speed filter at 150 Hz
     cur = np.zeros(2)
     for k in range(n):
+        if k == k_change:  # a payload picked up (or dropped) mid-run
+            st.p[IDX["m_p"]] = float(payload_change[1])
         th = np.array([out["theta_meas_1"], out["theta_meas_2"]])
         w_raw = (th - th_prev) / arm.h_s / g
         w_f = alpha * w_f + (1 - alpha) * w_raw

@@ -85,13 +85,67 @@ def ke_model(theta: float, A_ke: float, phi_ke: float) -> float:
 # Kalman filter, AREKF and RARKF, docs/model.md section 6, eqs. (14)-(33)
 
 
-def beta(current: float, sigma: float) -> float:
-    """Redundancy factor, eq. (31): ``beta_k = (sigma i_k)^2`` if that exceeds 1, else 1.
+def beta(current: float, sigma: float, floor: float = 1.0) -> float:
+    """Redundancy factor, eq. (31): ``beta_k = (sigma i_k)^2`` if that exceeds ``floor``, else
+    ``floor`` (the paper's floor is 1; the estimator's is ``EstimatorParams.beta_min``).
 
-    ``sigma = 0`` gives ``beta = 1`` always: the AREKF of the paper's ref. [10].
+    ``sigma = 0`` gives ``beta = floor`` always: the AREKF of the paper's ref. [10].
     """
     b = (sigma * current) ** 2
-    return b if b > 1.0 else 1.0
+    return b if b > floor else floor
+
+
+# --------------------------------------------------------------------------------------------
+# Noise model from the sensor specifications and adaptation, docs/model.md section 6.1
+
+
+def torsion_noise_var(N_m: float, N_l: float, gamma: float, A_ke: float, ripple: bool) -> float:
+    """Variance (rad^2, link side) of the encoder torsion's error, eq. (6) against the truth.
+
+    ``Delta^2 / 12`` of each encoder's quantization step (``Delta_m = 2 pi / N_m`` on the motor
+    shaft, brought to the link side by ``1 / gamma``; ``Delta_l = 2 pi / N_l``), independent, plus
+    the kinematic-error ripple ``A_ke^2 / 2`` (the variance of ``A_ke sin(2 theta + phi)``) when
+    it is not compensated (``ripple``). Through the compliance map this is the measurement
+    variance: :func:`meas_var`.
+    """
+    d_m = 2.0 * math.pi / N_m / gamma
+    d_l = 2.0 * math.pi / N_l
+    v = (d_m * d_m + d_l * d_l) / 12.0
+    return v + 0.5 * A_ke * A_ke if ripple else v
+
+
+def meas_var(var_torsion: float, compliance: float) -> float:
+    """Measurement variance of ``tau_meas`` (N.m^2): a torsion error ``dtheta`` maps to a torque
+    error ``dtheta / phi'(tau)`` (the local stiffness), so ``V = var_torsion / phi'(tau)^2``
+    with ``phi'`` at the current torque (``phi_inv_d`` returns it with the inversion)."""
+    return var_torsion / (compliance * compliance)
+
+
+def rw_process_var(log_omega: float, V: float, h: float) -> float:
+    """Process-noise variance per sample ``W = (omega h)^2 V`` of the torque random walk whose
+    steady-state Kalman filter has the corner ``omega`` (rad/s): for ``W << V`` its gain is
+    ``K = sqrt(W / V) = omega h``, a first-order low-pass at ``omega``. Adapting ``omega``
+    (on a log scale) adapts ``W`` relative to the spec-derived ``V``."""
+    wh = math.exp(log_omega) * h
+    return wh * wh * V
+
+
+def adapt_log_omega(
+    log_omega: float, nis: float, rate: float, target: float, lo: float, hi: float
+) -> float:
+    """One step of the innovation matching that adapts the bandwidth (docs/model.md 6.1).
+
+    ``log omega += rate (min(e^2 / S, 9 target) - target)``, clipped to ``[lo, hi]``: a
+    stochastic-approximation form of covariance matching (the mean of the normalised
+    innovation squared ``e^2 / S`` is driven to ``target``), i.e. an exponential forgetting
+    average with time constant ``h / rate``. Innovations larger than expected (a lagging
+    filter) raise the bandwidth, smaller ones (a filter that follows the noise) lower it. The
+    clip at ``9 target`` (3 sigma) keeps one outlier from moving the bandwidth by more than
+    ``8 rate target``.
+    """
+    n = nis if nis < 9.0 * target else 9.0 * target
+    lw = log_omega + rate * (n - target)
+    return lo if lw < lo else hi if lw > hi else lw
 
 
 def kf_predict(x: float, P: float, W: float) -> tuple[float, float]:
@@ -118,6 +172,7 @@ def rarkf_update(
     rho: float,
     sigma: float,
     robust: bool = True,
+    beta_min: float = 1.0,
 ) -> tuple[float, float, float, int]:
     """RARKF update, exactly docs/model.md section 6.
 
@@ -135,6 +190,8 @@ def rarkf_update(
         Measurement variance, forgetting factor, redundancy scale (``sigma = 0``: AREKF).
     robust : bool
         False: the robust branch is never taken, which is the standard Kalman filter.
+    beta_min : float
+        Floor of ``beta_k`` (eq. (31) has 1).
 
     Returns
     -------
@@ -154,8 +211,8 @@ def rarkf_update(
     S = P_prior + V
     sbar = (rho * sbar + e * e) / (rho + 1.0)
     b = (sigma * current) ** 2
-    if b <= 1.0:
-        b = 1.0
+    if b <= beta_min:
+        b = beta_min
     if robust and sbar > b * S:
         sig = P_prior / (b * S / sbar)
         mode = 1

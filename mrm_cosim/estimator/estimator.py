@@ -5,19 +5,23 @@ runs one sample; :func:`estimate` runs a whole record. Methods (``EstimatorParam
 
 0. unfiltered: ``tau_hat = tau_meas`` of eq. (13);
 1. second-order low-pass ``omega^2 / (s^2 + 2 zeta omega s + omega^2)``, ZOH-discretized;
-2. standard Kalman filter, random walk ``x = tau_f`` with ``W, V``;
-3. AREKF: the RARKF with ``beta = 1`` (its ref. [10]);
-4. RARKF exactly as docs/model.md section 6 (``beta_k`` from the current, eq. (31));
+2. Kalman filter, random walk ``x = tau_f``: measurement variance ``V_k`` from the sensor
+   specifications at the current torque, process variance ``W_k`` adapted on line
+   (docs/model.md section 6.1);
+3. AREKF: the RARKF with ``beta = beta_min`` (its ref. [10]);
+4. RARKF as docs/model.md section 6 (``beta_k`` from the current, eq. (31)) on that Kalman
+   filter: with ``robust = 0`` methods 3 and 4 are method 2 exactly;
 5. the project's method: the kinematic-error ripple ``e_ke(theta) = A_ke sin(2 theta +
    phi_ke)`` (2 cycles per motor revolution, docs/model.md section 2) is added back to the encoder
-   torsion before the inversion, the residual ripple coefficients are refined on line by
-   recursive least squares on the differenced torsion (``ke_adapt``), and the compensated
-   measurement, whose error is now essentially link-encoder quantization, is filtered by a
-   RARKF with its own ``W5, V5, rho5, sigma5``.
+   torsion before the inversion (its coefficients optionally refined on line by recursive
+   least squares on the differenced torsion, ``ke_adapt = 1``), and the compensated
+   measurement, whose error is then essentially encoder quantization (``V_k`` without the
+   ripple), is filtered by the same RARKF.
 
-Every filter starts at its first measurement (``x = tau_meas_0``, ``P = V``, low-pass at rest
-there, ``Sbar = 0``), so the first output equals ``tau_meas_0``. The output ``tau_meas`` is
-always eq. (13) on the raw encoders (also for method 5). All state is plain Python floats.
+Every filter starts at its first measurement (``x = tau_meas_0``, ``P = V_0``, low-pass at rest
+there, ``Sbar = 0``, bandwidth ``f_init``), so the first output equals ``tau_meas_0``. The
+output ``tau_meas`` is always eq. (13) on the raw encoders (also for method 5). All state is
+plain Python floats.
 """
 
 from __future__ import annotations
@@ -28,14 +32,17 @@ from typing import Any
 import numpy as np
 
 from mrm_cosim.estimator.core import (
+    adapt_log_omega,
     kf_predict,
     lowpass_design,
     lowpass_init,
     rarkf_update,
     rls_ke_update,
+    rw_process_var,
+    torsion_noise_var,
 )
 from mrm_cosim.estimator.params import EstimatorParams
-from mrm_cosim.plant.compliance import phi_inv
+from mrm_cosim.plant.compliance import phi_inv, phi_inv_d
 
 
 class TorqueEstimator:
@@ -53,6 +60,10 @@ class TorqueEstimator:
     x, P, sbar : float
         Kalman/RARKF state (methods 2-5): estimate (N.m), its variance (N.m^2), observed
         innovation variance.
+    log_omega : float
+        Adapted bandwidth ``ln(omega / (rad/s))`` of the torque random walk (methods 2-5).
+    V : float
+        Measurement variance of the last sample (N.m^2), from the sensor specifications.
     z1, z2 : float
         Low-pass state (method 1).
     ke_a, ke_b : float
@@ -69,19 +80,28 @@ class TorqueEstimator:
         self.method = int(p.method)
         self._g = float(p.gamma)
         self._c = (float(p.gamma), float(p.k_f0), float(p.c_f), float(p.k_w0), float(p.c_w))
-        self._robust = bool(p.robust)
-        if self.method == 5:
-            self._W, self._V, self._rho, self._sigma = (
-                float(p.W5),
-                float(p.V5),
-                float(p.rho5),
-                float(p.sigma5),
-            )
-        else:
-            self._W, self._V, self._rho = float(p.W), float(p.V), float(p.rho)
-            self._sigma = 0.0 if self.method == 3 else float(p.sigma)
-        if self.method == 2:
-            self._robust = False
+        self._h = float(p.h_s)
+        self._robust = bool(p.robust) and self.method in (3, 4, 5)
+        # measurement noise from the data sheet (docs/model.md 6.1): the ripple is noise unless
+        # method 5 compensates it
+        self._vt = torsion_noise_var(
+            float(p.N_m), float(p.N_l), self._g, float(p.A_ke), ripple=self.method != 5
+        )
+        self._rho = float(p.rho)
+        self._beta_min = float(p.beta_min)
+        # eq. (31) on the current: sigma (1/A) = sigma_tau (1/N.m) times the link-side torque
+        # per ampere, gamma K_t, so that one default fits any drive; AREKF: beta = beta_min
+        self._sigma = (
+            0.0 if self.method == 3 else float(p.sigma_tau) * self._g * float(p.K_t)
+        )
+        # the current's own noise (Gaussian + ADC step) does not count as load
+        self._i_noise = 2.0 * math.sqrt(float(p.sigma_i) ** 2 + float(p.lsb_i) ** 2 / 12.0)
+        self._rate = self._h / float(p.T_adapt)
+        self._target = float(p.nis_target5 if self.method == 5 else p.nis_target)
+        self._lw0 = math.log(2.0 * math.pi * float(p.f_init))
+        self._lw_lo = math.log(2.0 * math.pi * float(p.f_min))
+        self._lw_hi = math.log(2.0 * math.pi * min(float(p.f_max), 0.25 / self._h))
+        self._lw0 = min(max(self._lw0, self._lw_lo), self._lw_hi)
         self._coef = (
             lowpass_design(float(p.omega), float(p.zeta), float(p.h_s))
             if self.method == 1
@@ -99,8 +119,10 @@ class TorqueEstimator:
         """Back to the state before the first sample."""
         self.k = 0
         self.x = 0.0
-        self.P = self._V
+        self.P = 0.0
+        self.V = 0.0
         self.sbar = 0.0
+        self.log_omega = self._lw0
         self.z1 = 0.0
         self.z2 = 0.0
         self.ke_a = 0.0
@@ -141,7 +163,7 @@ class TorqueEstimator:
         """
         g, k_f0, c_f, k_w0, c_w = self._c
         d = theta_meas / g - q_meas
-        tm = phi_inv(d, g, k_f0, c_f, k_w0, c_w, 1.0, 0.0, self._tm)
+        tm, comp, _ = phi_inv_d(d, g, k_f0, c_f, k_w0, c_w, 1.0, 0.0, self._tm)
         self._tm = tm
         m = self.method
         first = self.k == 0
@@ -158,22 +180,33 @@ class TorqueEstimator:
             self.z2 = b2 * tm - a2 * out
         else:
             if m == 5:
-                y = self._compensated(theta_meas, d, first)
+                y, comp = self._compensated(theta_meas, d, first)
             else:
                 y = tm
+            # the measurement variance at this torque, from the sensor specifications
+            V = self._vt / (comp * comp)
+            self.V = V
             if first:
-                self.x, self.P, self.sbar = y, self._V, 0.0
+                self.x, self.P, self.sbar = y, V, 0.0
             else:
-                xp, Pp = kf_predict(self.x, self.P, self._W)
+                xp, Pp = kf_predict(self.x, self.P, rw_process_var(self.log_omega, V, self._h))
+                e = y - xp
+                self.log_omega = adapt_log_omega(
+                    self.log_omega, e * e / (Pp + V), self._rate, self._target, self._lw_lo,
+                    self._lw_hi,
+                )
+                a = abs(current) - self._i_noise
                 self.x, self.P, self.sbar, mode = rarkf_update(
-                    xp, Pp, y, self.sbar, current, self._V, self._rho, self._sigma, self._robust
+                    xp, Pp, y, self.sbar, a if a > 0.0 else 0.0, V, self._rho, self._sigma,
+                    self._robust, self._beta_min,
                 )
             out = self.x
         self.tau_hat, self.tau_meas, self.mode = out, tm, mode
         return out, tm, mode
 
-    def _compensated(self, theta: float, d: float, first: bool) -> float:
-        """Method 5: torque of the torsion with the kinematic-error model added back."""
+    def _compensated(self, theta: float, d: float, first: bool) -> tuple[float, float]:
+        """Method 5: torque of the torsion with the kinematic-error model added back, and the
+        compliance there."""
         g, k_f0, c_f, k_w0, c_w = self._c
         s = math.sin(2.0 * theta)
         c = math.cos(2.0 * theta)
@@ -192,9 +225,11 @@ class TorqueEstimator:
                 self._lam,
             )
         self._s, self._cc, self._d0 = s, c, d0
-        y = phi_inv(d0 + self.ke_a * s + self.ke_b * c, g, k_f0, c_f, k_w0, c_w, 1.0, 0.0, self._ty)
+        y, comp, _ = phi_inv_d(
+            d0 + self.ke_a * s + self.ke_b * c, g, k_f0, c_f, k_w0, c_w, 1.0, 0.0, self._ty
+        )
         self._ty = y
-        return y
+        return y, comp
 
 
 def estimate(
