@@ -20,12 +20,16 @@ never on the reference data or ``tests/data``:
   ``sqrt(3)`` times larger than expected: a torque step or a payload), ``sigma_tau = 1 /N.m``
   (``beta`` rises above ``beta_min`` beyond about 1.7 N.m of link-side motor torque).
 
-Training figures, RMS error vs the true ``tau_f`` over 10 s runs, as a ratio to the best
-2nd-order Butterworth of each case and joint (cutoff 2..50 Hz chosen with the truth), 24 joint
-cases (2 arms x 6 excitations x 2 seeds): RARKF median 0.799, worst 1.252 (arm C, joint 1, fast
-sinusoids); method 5 median 0.213, worst 0.466. Sensitivity: ``beta_min`` 2 / 4 / 6 gives
-medians 0.945 / 0.846 / 0.870; ``nis_target`` 1.1 / 1.5 gives 0.811 / 0.853; no robust branch
-0.898; ``sigma_tau`` 0 (the AREKF, method 3) the same figures as 1. The test set (other arms,
+Training figures (``--set train --seeds 2 --tune``), RMS error vs the true ``tau_f`` over
+10 s runs as a ratio to the best 2nd-order Butterworth of each case and joint (cutoff 2..50 Hz
+chosen with the truth), 24 joint cases (2 arms x 6 excitations x 2 seeds): RARKF median 0.799,
+worst 1.252 (arm C, joint 1); method 5 median 0.216, worst 0.466. Neighbours (the grid's
+other points, ``T_adapt`` 0.1 s): ``beta_min`` 2 / 4 / 6 gives medians 0.918 / 0.831 / 0.862
+(worst 1.576 / 1.269 / 1.278); ``nis_target`` 1.1 / 1.5 gives 0.811 / 0.813 (worst 1.219 /
+1.360); ``T_adapt = 0.05 s`` 0.807; ``sigma_tau = 0`` (the AREKF, method 3) the same figures as
+1. ``beta_min`` is also what the closed loop is sensitive to: the paper's loop (20 s) tracks
+joint 1 with an RMS error of 1.254e-4 rad at ``beta_min = 3`` and 1.227e-4 at 6 (the former
+values: 1.207e-4), at the cost of median 0.862 on the training set. The test set (other arms,
 other seeds) is in ``docs/estimator_crossval.md``.
 
 On data not used for any choice (``benchmarks/estimator_accuracy.py``; ratios to the project's
