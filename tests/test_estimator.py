@@ -233,6 +233,25 @@ def test_from_arm_takes_the_data_sheet_and_shares_its_definitions():
     assert all(getattr(p, k) == v for k, v in OTHER_ARM.items()) and p.method == 5
 
 
+def test_a_model_file_sets_the_estimator_and_bad_specs_are_refused_by_name(tmp_path):
+    from importlib import resources
+
+    text = resources.files("mrm_cosim").joinpath("data/reference_mrm2.toml").read_text()
+    good = tmp_path / "arm.toml"
+    good.write_text(
+        text.replace("N_m = 16384", "N_m = 8192").replace("h_s = 0.001", "h_s = 0.0005")
+    )
+    p = EstimatorParams.from_file(good, method=5)
+    assert (p.N_m, p.h_s, p.method, p.N_l) == (8192.0, 0.0005, 5, P.N_l)
+    for old, bad, match in (("N_m = 16384", "N_m = 0", "parameter N_m = 0.0"),
+                            ("sigma_i = 0.02", "sigma_i = -0.02", "parameter sigma_i = -0.02"),
+                            ("K_t = 0.035", "K_t = nan", "parameter K_t = nan")):
+        f = tmp_path / "bad.toml"
+        f.write_text(text.replace(old, bad))
+        with pytest.raises(ParameterError, match=match):
+            EstimatorParams.from_file(f)
+
+
 @pytest.mark.parametrize("method", [4, 5])
 def test_measurement_variance_from_the_specs_matches_the_data(other_run, method):
     # the spec-derived V (quantization Delta^2/12 of both encoders through the local stiffness,

@@ -69,9 +69,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
 from typing import Any
 
-from mrm_cosim.params import ArmParams, ParameterError, param, validate_fields
+from mrm_cosim.params import ArmParams, ParameterError, load_reference, param, validate_fields
 
 #: method id -> short name
 METHODS: dict[int, str] = {
@@ -216,6 +217,13 @@ class EstimatorParams:
         base = {n: getattr(arm, n) for n in ARM_FIELDS}
         base.update(changes)
         return cls(**base)
+
+    @classmethod
+    def from_file(cls, path: str | Path, **changes: Any) -> EstimatorParams:
+        """The data-sheet fields from a model file laid out as ``reference_mrm2.toml`` (its
+        ``[joint]`` and ``[sensors]`` tables, :func:`mrm_cosim.params.load_reference`), which
+        refuses a bad value by name; ``changes`` override any field."""
+        return cls.from_arm(load_reference(path), **changes).validate()
 
 
 ESTIMATOR_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(EstimatorParams))
