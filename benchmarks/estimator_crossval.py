@@ -203,6 +203,11 @@ def summary(rows: list[dict]) -> list[str]:
         for j in (1, 2):
             rj = np.array([x[key] / x["lpf"] for x in rows if x["joint"] == j])
             out.append(f"  - joint {j}: median {np.median(rj):.3f}, max {rj.max():.3f}")
+        above = [x for x in rows if x[key] / x["lpf"] > lim]
+        if above:
+            out.append(f"  - above {lim:g}: " + "; ".join(
+                f"{x['arm']} {x['kind']} seed {x['seed']} joint {x['joint']} "
+                f"{x[key] / x['lpf']:.3f} (best Butterworth at {x['fc']:g} Hz)" for x in above))
         w = rows[int(np.argmax(r))]
         out.append(f"- **worst {name}**: arm {w['arm']}, {w['kind']}, seed {w['seed']}, joint "
                    f"{w['joint']}: {w[key]:.4f} Nm = {r.max():.3f} x best Butterworth "
