@@ -339,7 +339,7 @@ def test_simulate_fmu_with_a_bad_parameter_raises_and_the_host_lives(fmu3_dir):
 EXIT_SCRIPT = """
 import json, sys, fmpy
 from fmpy.fmi3 import FMU3Slave
-import mrm_cosim.fmi.slave3 as slave3
+import mrm_cosim.fmi.slave as slave
 path = sys.argv[1]
 md = fmpy.read_model_description(path)
 s = FMU3Slave(guid=md.guid, unzipDirectory=fmpy.extract(path),
@@ -349,7 +349,7 @@ s.enterInitializationMode()
 s.exitInitializationMode()
 s.doStep(0.0, 1e-3)
 s.freeInstance()
-print(json.dumps({"guarded": sorted(slave3._EXIT_GUARDED)}), flush=True)
+print(json.dumps({"guarded": sorted(slave._EXIT_GUARDED)}), flush=True)
 """
 
 

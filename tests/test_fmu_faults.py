@@ -244,3 +244,36 @@ def test_without_the_shim_a_bad_parameter_and_a_refused_set_are_discards(bare_pl
     _check_host(got, [OK] * 6 + [DISCARD, OK])
     assert got["calls"][5]["value"] != [5.0]
     assert "fmi2SetReal refused after initialization: m1 is a fixed parameter" in _errors(got)[0]
+
+
+GUARD_SCRIPT = """
+import json, sys, fmpy
+from fmpy.fmi2 import FMU2Slave
+import mrm_cosim.fmi.slave as slave
+path = sys.argv[1]
+md = fmpy.read_model_description(path)
+s = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(path),
+              modelIdentifier=md.coSimulation.modelIdentifier, instanceName="x")
+s.instantiate()
+print(json.dumps(sorted(slave._EXIT_GUARDED)), flush=True)
+s.freeInstance()
+"""
+
+
+def test_exit_guard_only_where_pythonfmus_binary_is_loaded_alone(fmu_dir, bare_plant):
+    """pythonfmu's double release of its interpreter state at exit (docs/native_hosts.md): the
+    shim guards it in C; without the shim the slave registers the same release with Python's
+    atexit (``slave.guard_exit``), for pythonfmu's binary, not for the shim's library."""
+    import json
+    import subprocess
+    import sys
+
+    def guarded(path):
+        r = subprocess.run([sys.executable, "-c", GUARD_SCRIPT, str(path)], capture_output=True,
+                           text=True, timeout=300)
+        assert r.returncode == 0, r.stderr[-2000:]
+        return json.loads(r.stdout.splitlines()[-1])
+
+    assert guarded(_fmu(fmu_dir, "MRMPlant")) == []
+    g = guarded(bare_plant)
+    assert len(g) == 1 and g[0].endswith("binaries/linux64/MRMPlant.so"), g

@@ -96,6 +96,50 @@ def instance_start_values(resources: str | None) -> dict[str, float]:
 
 _ARTICLE = {"output": "an output", "parameter": "a fixed parameter"}
 
+_EXIT_GUARDED: set[str] = set()  # binaries whose exit handler is registered (one per library)
+
+
+def guard_exit(library: object) -> bool:
+    """Work around pythonfmu's double release of its interpreter state at process exit.
+
+    pythonfmu's binaries (0.7 for FMI 2, pythonfmu3 0.3 for FMI 3) keep their interpreter state
+    in a global ``std::shared_ptr`` whose C++ destructor runs among the exit handlers, and an ELF
+    destructor resets the same, already destroyed, pointer again in ``_dl_fini``: a write into
+    freed heap that aborts the host later ("corrupted double-linked list", SIGABRT;
+    docs/native_hosts.md, "The crash at exit"). In a Python host, ``atexit`` runs in
+    ``Py_Finalize``, before the C exit handlers: calling the binary's exported
+    ``finalizePythonInterpreter`` there empties the pointer while it is alive, and both later
+    releases find it empty. The ``ctypes`` handle also keeps the library loaded until then.
+
+    Parameters
+    ----------
+    library
+        Path of the pythonfmu binary the host has loaded (it is never loaded here).
+
+    Returns
+    -------
+    bool
+        Whether the handler is registered for this binary (False: not loaded, not Linux, or no
+        such export, e.g. the native shim, which does this itself).
+    """
+    key = str(library)
+    if key in _EXIT_GUARDED:
+        return True
+    if not sys.platform.startswith("linux"):
+        return False
+    import atexit
+    import os
+
+    try:  # the library the host has loaded (RTLD_NOLOAD: never load a second copy)
+        lib = ctypes.CDLL(key, mode=os.RTLD_NOLOAD | os.RTLD_LAZY)
+        release = lib.finalizePythonInterpreter
+    except (OSError, AttributeError):
+        return False
+    release.restype = None
+    atexit.register(release)
+    _EXIT_GUARDED.add(key)
+    return True
+
 
 def one_line(msg: object) -> str:
     """``msg`` as one line of UTF-8 text: hosts print FMU messages line by line, and pythonfmu's
@@ -182,6 +226,12 @@ class MrmSlave(Fmi2Slave, metaclass=_DefinedOnce):
         res = kwargs.get("resources")
         while res and sys.path.count(res) > 1:
             sys.path.remove(res)
+        if res:
+            # pythonfmu's own binary (an FMU built without the native shim, whose exit handler
+            # does the same in C; the shim's library exports no finalizePythonInterpreter)
+            from pathlib import Path
+
+            guard_exit(Path(res).parent / "binaries" / "linux64" / f"{type(self).__name__}.so")
         self._mrm_error: str | None = None  # the error state's message
         self._mrm_initialized = False  # parameters are fixed after exitInitializationMode
         self._core = None

@@ -44,7 +44,13 @@ from pythonfmu3 import (
 )
 from pythonfmu3.unit import Unit
 
-from mrm_cosim.fmi.slave import _ARTICLE, _describe, instance_start_values, one_line
+from mrm_cosim.fmi.slave import (
+    _ARTICLE,
+    _describe,
+    instance_start_values,
+    one_line,
+)
+from mrm_cosim.fmi.slave import guard_exit as _guard_exit
 from mrm_cosim.ports import Port
 
 __all__ = ["Fmi3Slave", "MrmSlave3", "declare"]
@@ -149,48 +155,23 @@ def _fast_set(self: Fmi3Slave, vrs: list[int], values: list[float]) -> None:
             setattr(self, name, v)
 
 
-_EXIT_GUARDED: set[str] = set()  # binaries whose exit handler is registered (one per library)
-
-
 def guard_exit(resources: str | None, model_identifier: str) -> bool:
-    """Work around pythonfmu3's double release of its interpreter state at process exit.
+    """:func:`mrm_cosim.fmi.slave.guard_exit` for pythonfmu3's binary of this FMU.
 
-    pythonfmu3 0.3.4's binary (``PySlaveInstance.cpp``) has pythonfmu's bug of
-    ``docs/native_hosts.md``: a global ``std::shared_ptr<PyState>`` whose C++ destructor runs
-    in the exit handlers, and an ELF destructor (``onLibraryUnload``) that assigns nullptr to
-    the same, already destroyed, pointer in ``_dl_fini``, decrementing a word of freed heap.
-    pythonfmu3's ``PyState`` starts a thread, which keeps the library loaded after
-    ``dlclose``, so every host that loaded the FMU exits through this path; with numba's
-    imports of scipy's libgfortran the next ``free`` saw the broken bin: "corrupted
-    double-linked list", SIGABRT at exit, in 5 of 16 runs of instantiate/initialize/free of
-    RarkfEstimator in an fmpy host. The fix: at the Python host's exit (``atexit`` runs in
-    ``Py_Finalize``, before the C exit handlers) call the binary's exported
-    ``finalizePythonInterpreter``, which empties the pointer while it is alive, so that both
-    later releases find it empty. A native host that has no interpreter of its own is not
-    covered (pythonfmu3's binary needs libpython preloaded there; ``docs/fmi_versions.md``).
-    Returns whether the handler is registered for this binary.
+    pythonfmu3 0.3.4's binary (``PySlaveInstance.cpp``) has pythonfmu's double release of its
+    interpreter state at exit, and its ``PyState`` starts a thread, which keeps the library
+    loaded after ``dlclose``: so every host that loaded the FMU exits through that path (with
+    numba's imports of scipy's libgfortran, "corrupted double-linked list", SIGABRT at exit, in
+    5 of 16 runs of instantiate/initialize/free of RarkfEstimator in an fmpy host, 0 of 24 with
+    the guard). A native host that has no interpreter of its own is not covered (pythonfmu3's
+    binary needs libpython preloaded there; ``docs/fmi_versions.md``).
     """
-    if not resources or not sys.platform.startswith("linux"):
+    if not resources:
         return False
-    import os
     from pathlib import Path
 
     so = Path(resources).parent / "binaries" / "x86_64-linux" / f"{model_identifier}.so"
-    key = str(so)
-    if key in _EXIT_GUARDED:
-        return True
-    import atexit
-    import ctypes
-
-    try:  # the library the host has loaded (RTLD_NOLOAD: never load a second copy)
-        lib = ctypes.CDLL(key, mode=os.RTLD_NOLOAD | os.RTLD_LAZY)
-        release = lib.finalizePythonInterpreter
-    except (OSError, AttributeError):
-        return False
-    release.restype = None
-    atexit.register(release)
-    _EXIT_GUARDED.add(key)
-    return True
+    return _guard_exit(so)
 
 
 class MrmSlave3(Fmi3Slave):
