@@ -21,7 +21,6 @@ convert between the reference parameter classes and a 2-joint arm.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import Field, dataclass, field, fields, make_dataclass, replace
 from importlib import resources
 from pathlib import Path
@@ -34,6 +33,7 @@ from mrm_cosim.params import (
     Effects,
     ParameterError,
     _check,
+    read_toml,
 )
 
 #: joints an arm may have
@@ -273,13 +273,7 @@ def load_arm(path: str | Path | None = None) -> Arm:
     joint and link counts that differ, a missing link field, an unknown module.
     """
     path = default_arm_path() if path is None else Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ParameterError(f"arm file {path}: cannot be read ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"arm file {path}: not valid TOML ({exc})") from None
-    return arm_from_dict(doc, str(path))
+    return arm_from_dict(read_toml(path, "arm file"), str(path))
 
 
 def arm_from_dict(doc: dict[str, Any], source: str = "arm") -> Arm:

@@ -171,6 +171,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _component_fmus(sc) -> list[Path]:
+    """The FMU files a loaded scenario reads (an output there would destroy an input)."""
+    return sorted({Path(c.fmu) for c in sc.components.values()})
+
+
 def cmd_export_ssp(args: argparse.Namespace) -> int:
     """Write a scenario as an SSP 1.0 archive (FMUs under resources/, parameters, step)."""
     from mrm_cosim.cosim import ScenarioError
@@ -178,6 +183,7 @@ def cmd_export_ssp(args: argparse.Namespace) -> int:
 
     _out(args.output, "file", "-o", args.scenario)
     sc = _load(args)
+    _out(args.output, "file", "-o", *_component_fmus(sc))
     try:
         path = export_ssp(sc, args.output, algorithm=args.algorithm, stop_time=args.stop_time,
                           system_outputs=not args.libcosim)
@@ -197,6 +203,7 @@ def cmd_export_container(args: argparse.Namespace) -> int:
 
     _out(args.output, "file", "-o", args.scenario)
     sc = _load(args)
+    _out(args.output, "file", "-o", *_component_fmus(sc))
     try:
         if args.stop_time is not None:
             problems = check_stop_time(sc.start_time, args.stop_time, sc.step)
@@ -355,7 +362,7 @@ def cmd_fleet(args: argparse.Namespace) -> int:
     """``diagnose`` or ``improve`` of many files on the Dask engine: one table, a report each."""
     from mrm_cosim.params import ParameterError
     from mrm_cosim.sweep import TextProgress
-    from mrm_cosim.sweep.fleet import fleet_files, run_fleet
+    from mrm_cosim.sweep.fleet import fleet_files, fleet_outputs, run_fleet
 
     problems = []
     for opt, where in (("report", "OUT/reports/NAME/"), ("save_model", "OUT/models/NAME.toml")):
@@ -374,11 +381,17 @@ def cmd_fleet(args: argparse.Namespace) -> int:
             load_model_or_reference(args.model)
         except ParameterError as exc:
             raise UserError(str(exc)) from None
-    out = _out(args.out or "out/fleet", "folder", "--out", *files)
-    for name in ("fleet.csv", "fleet.json", "index.html"):
-        _out(out / name, "file", "--out", *files)
+    inputs = [*files, *([args.model] if args.model else [])]
+    out = _out(args.out or "out/fleet", "folder", "--out", *inputs)
+    outputs = fleet_outputs(files, out, args.command)
+    for p in outputs:
+        _out(p, "file", "--out", *inputs)
     if args.json:
-        _out(args.json, "file", "--json", *files)
+        _out(args.json, "file", "--json", *inputs)
+        j = Path(args.json).resolve()
+        if any(j == p.resolve() for p in outputs):
+            raise UserError(f"--json {args.json}: the fleet writes that file itself; name "
+                            "another (the fleet's rows are in OUT/fleet.json too)")
     engine = args.scheduler or f"a local cluster of {args.workers or 'all local'} workers"
     print(f"{args.command}: {len(files)} files on {engine} -> {out}", flush=True)
     try:
@@ -387,7 +400,7 @@ def cmd_fleet(args: argparse.Namespace) -> int:
                         model=args.model, scheduler=args.scheduler, workers=args.workers,
                         reports=not args.no_reports, progress=TextProgress(len(files),
                                                                            unit="files"))
-    except (ValueError, ParameterError) as exc:
+    except (ValueError, ParameterError) as exc:  # SweepError too: no scheduler answered
         raise UserError(str(exc)) from None
     for line in res.summary_lines():
         print(line)
@@ -397,6 +410,15 @@ def cmd_fleet(args: argparse.Namespace) -> int:
 
         atomic_write(args.json, res.json.read_text(encoding="utf-8"))
         print(f"wrote {args.json}")
+    if res.interrupted:
+        print("mrm-cosim: interrupted; the table holds the files done so far", file=sys.stderr)
+        return 130
+    if res.rows and res.failed == len(res.rows):
+        # every file failed: a script must be able to tell that nothing worked
+        done = "diagnosed" if args.command == "diagnose" else "fitted"
+        print(f"mrm-cosim: no file could be {done}; the errors are in {res.table}",
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -507,8 +529,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
           f"{sw.manifest['samples']} draws, seed {sw.seed}) on {engine} -> {args.out}",
           flush=True)
     show = args.progress if args.progress is not None else True
-    res = sw.run(scheduler=args.scheduler, workers=args.workers,
-                 progress=TextProgress(n) if show else None, plots=not args.no_plots)
+    try:
+        res = sw.run(scheduler=args.scheduler, workers=args.workers,
+                     progress=TextProgress(n) if show else None, plots=not args.no_plots)
+    except SweepError as exc:  # the engine cannot start (e.g. no scheduler at --scheduler)
+        raise UserError(str(exc)) from None
     print(f"{res.ran} samples run, {res.reused} reused from {args.out}, {res.failed} without "
           f"a result -> {res.summary}" + (f", {len(res.plots)} plots" if res.plots else ""))
     ok = [r for r in res.rows if r["status"] == "ok"]

@@ -28,6 +28,42 @@ class ParameterError(ValueError):
     """An impossible parameter value: the message names the field, the value and the range."""
 
 
+#: largest model or arm file read (a valid TOML file of a gigabyte would otherwise be read,
+#: parsed and, for an arm file, stored in the plant FMU)
+MAX_TOML_BYTES = 1 << 20
+
+
+def read_toml(path: str | Path, what: str) -> dict[str, Any]:
+    """Parse a TOML file of the user's (a model or arm file), strictly.
+
+    Raises
+    ------
+    ParameterError
+        One line naming ``what`` and the file: cannot be read (missing, a folder, no
+        permission), larger than :data:`MAX_TOML_BYTES`, not UTF-8 (with the line and byte),
+        or not valid TOML.
+    """
+    p = str(path)
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_TOML_BYTES + 1)
+    except OSError as exc:
+        raise ParameterError(f"{what} {p}: cannot read: {exc.strerror or exc}") from None
+    if len(raw) > MAX_TOML_BYTES:
+        raise ParameterError(f"{what} {p}: larger than {MAX_TOML_BYTES >> 20} MB; a {what} is "
+                             "a few kilobytes of TOML")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise ParameterError(f"{what} {p}: line {line}: not UTF-8 text (byte "
+                             f"0x{raw[exc.start]:02x} at offset {exc.start})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{what} {p}: not valid TOML: {exc}") from None
+
+
 def _check(name: str, value: float, lo: float, hi: float, lo_open: bool, hi_open: bool,
            integer: bool = False) -> None:
     try:

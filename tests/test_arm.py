@@ -208,10 +208,20 @@ def test_a_massless_link_is_refused(tmp_path):
 
 
 def test_unreadable_and_invalid_toml_are_refused_by_name(tmp_path):
-    with pytest.raises(ParameterError, match="nosuch.toml: cannot be read"):
+    with pytest.raises(ParameterError, match="arm file .*nosuch.toml: cannot read"):
         load_arm(tmp_path / "nosuch.toml")
+    with pytest.raises(ParameterError, match="arm file .*: cannot read: Is a directory"):
+        load_arm(tmp_path)
     with pytest.raises(ParameterError, match="broken.toml: not valid TOML"):
         load_arm(_write(tmp_path, "[[joint]\n", "broken.toml"))
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes("g = 9.81\n# caf\u00e9\n".encode("latin-1"))
+    with pytest.raises(ParameterError, match=r"latin.toml: line 2: not UTF-8 text \(byte 0xe9"):
+        load_arm(latin)
+    big = tmp_path / "big.toml"
+    big.write_text("g = 9.81\n" + "# padding\n" * 120_000)
+    with pytest.raises(ParameterError, match="big.toml: larger than 1 MB"):
+        load_arm(big)
 
 
 def test_infinite_values_are_refused_where_the_range_is_finite(tmp_path):

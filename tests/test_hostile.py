@@ -486,3 +486,16 @@ def test_two_outputs_on_one_path_refused(capsys, data_file, tmp_path):
     refused(capsys, ["improve", data_file, "--add", "stribeck", "--json", p,
                      "--save-model", p], r"--json and --save-model both name")
     assert not p.exists()
+
+
+@pytest.mark.parametrize("command", ["export-ssp", "export-container"])
+def test_export_onto_a_component_fmu_is_refused(fmu_dir, tmp_path, capsys, command):
+    """-o naming one of the scenario's own FMUs would replace it by the archive (hostile pass)."""
+    import shutil
+
+    fmus = tmp_path / "fmus"
+    shutil.copytree(fmu_dir, fmus)
+    before = (fmus / "MRMPlant.fmu").read_bytes()
+    refused(capsys, [command, SMOKE, "--fmu-dir", fmus, "-o", fmus / "MRMPlant.fmu"],
+            r"-o .*MRMPlant.fmu: is the input file .*MRMPlant.fmu; refusing to overwrite it")
+    assert (fmus / "MRMPlant.fmu").read_bytes() == before

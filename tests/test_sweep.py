@@ -265,6 +265,9 @@ def logs(tmp_path_factory):
                        synthesize(["coulomb_viscous"], amplitude=2.0, seed=2, duration=3.0))
     (d / "robot_c.csv").write_text("time,q_meas_1\n0,0\n")       # not a measurement file
     (d / "notes.txt").write_text("ignored")
+    (d / "model.toml").write_text("[arm]\nm_p = 0.1\n")  # a model file (not a .csv: ignored)
+    (d / "models").mkdir()  # an improve fleet's earlier output, then used as a model
+    (d / "models" / "robot_a.toml").write_text("[arm]\n")
     return d
 
 
@@ -328,6 +331,22 @@ def test_cli_fleet_on_an_existing_scheduler(client, logs, tmp_path, capsys):
     assert [Path(r["file"]).name for r in _rows(out / "fleet.csv")] == ["robot_a.csv",
                                                                        "robot_b.csv.gz"]
     assert json.loads((tmp_path / "f.json").read_text())["command"] == "diagnose"
+    # the same file named twice is one task; a fleet in which no file works exits 1
+    rc = main(["diagnose", str(logs / "robot_c.csv"), str(logs / "." / "robot_c.csv"),
+               "--out", str(out), "--scheduler", client.scheduler.address])
+    text = capsys.readouterr()
+    assert rc == 1 and "1 files, 0 done, 1 failed" in text.out, text
+    assert "no file could be diagnosed" in text.err
+
+
+@pytest.mark.slow
+def test_cli_fleet_without_a_scheduler_is_refused_and_writes_nothing(logs, tmp_path, capsys):
+    rc = main(["diagnose", str(logs), "--out", str(tmp_path / "F"), "--scheduler",
+               "tcp://127.0.0.1:9"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in err, err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "F").exists()
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -339,6 +358,15 @@ def test_cli_fleet_on_an_existing_scheduler(client, logs, tmp_path, capsys):
     (["diagnose", "{logs}", "--scheduler", "nowhere"], "is not an address"),
     (["diagnose", "{logs}", "--out", "{logs}/robot_a.csv"], "is a file, expected a folder"),
     (["diagnose", "{logs}", "--model", "{logs}/notes.txt"], "model file .*notes.txt"),
+    # outputs that would overwrite an input or the fleet's own files
+    (["diagnose", "{logs}", "--out", "F", "--json", "F/fleet.csv"],
+     "--json F/fleet.csv: the fleet writes that file itself"),
+    (["diagnose", "{logs}", "--model", "{logs}/model.toml", "--json", "{logs}/model.toml"],
+     "--json .*model.toml: is the input file"),
+    (["improve", "{logs}", "--add", "stribeck", "--out", "{logs}", "--model",
+      "{logs}/models/robot_a.toml"], "models/robot_a.toml: is the input file"),
+    (["diagnose", "{logs}/robot_a.csv", "{logs}/./robot_a.csv", "--out", "{logs}/robot_a.csv"],
+     "is a file, expected a folder"),
 ])
 def test_cli_fleet_refuses_bad_options_before_any_work(logs, tmp_path, capsys, monkeypatch,
                                                        argv, message):

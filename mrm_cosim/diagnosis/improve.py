@@ -32,7 +32,6 @@ hysteresis width) start from the best variant of the diagnosis grid.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -49,7 +48,7 @@ from mrm_cosim.diagnosis.residuals import (
     residuals,
     smooth,
 )
-from mrm_cosim.params import EFFECT_NAMES, ArmParams, Effects, ParameterError
+from mrm_cosim.params import EFFECT_NAMES, ArmParams, Effects, ParameterError, read_toml
 
 TRAIN_FRACTION = 0.7
 #: offsets and draws averaged for the held-out error's sensor-noise level
@@ -438,20 +437,7 @@ def load_model(path: str | Path) -> tuple[ArmParams, Effects]:
         ``true`` is no friction level), or a value outside its range.
     """
     p = str(path)
-    try:
-        raw = Path(path).read_bytes()
-    except OSError as exc:
-        raise ParameterError(f"model file {p}: cannot read: {exc.strerror or exc}") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = raw[:exc.start].count(b"\n") + 1
-        raise ParameterError(f"model file {p}: line {line}: not UTF-8 text (byte "
-                             f"0x{raw[exc.start]:02x} at offset {exc.start})") from None
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"model file {p}: not valid TOML: {exc}") from None
+    doc = read_toml(path, "model file")
     unknown = set(doc) - {"arm", "effects"}
     if unknown:
         raise ParameterError(f"model file {p}: unknown section [{sorted(unknown)[0]}] (known: "

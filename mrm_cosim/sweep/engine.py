@@ -204,16 +204,38 @@ def open_client(scheduler: str | None = None, workers: int | None = None):
     -------
     (Client, LocalCluster or None)
         Close both when done (the cluster is None for an existing scheduler).
+
+    Raises
+    ------
+    SweepError
+        No scheduler answers at ``scheduler`` within 20 s.
     """
     import logging
 
     from distributed import Client, LocalCluster
 
     if scheduler:
-        return Client(scheduler, timeout="20s"), None
-    cluster = LocalCluster(n_workers=workers or default_workers(), processes=True,
-                           threads_per_worker=1, dashboard_address=":0",
-                           silence_logs=logging.ERROR)
+        try:
+            return Client(scheduler, timeout="20s"), None
+        except (OSError, TimeoutError) as exc:  # distributed raises OSError on a timeout
+            raise SweepError(f"cannot reach the Dask scheduler at {scheduler}: "
+                             f"{' '.join(str(exc).split())}") from None
+    import signal
+    import threading
+
+    # the worker processes inherit SIGINT ignored (Python keeps an ignored SIGINT ignored): a
+    # Ctrl-C at the terminal reaches the whole process group, and only this process, which
+    # cancels the tasks and writes what is done, should answer it (not every worker and nanny
+    # with a KeyboardInterrupt traceback)
+    main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        cluster = LocalCluster(n_workers=workers or default_workers(), processes=True,
+                               threads_per_worker=1, dashboard_address=":0",
+                               silence_logs=logging.ERROR)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, old)
     return Client(cluster), cluster
 
 

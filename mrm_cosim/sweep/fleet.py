@@ -41,7 +41,7 @@ COLUMNS = DIAGNOSE_COLUMNS  # the former name
 
 def fleet_files(patterns: Sequence[str]) -> list[Path]:
     """The measurement files named by folders (their ``*.csv``, ``*.csv.gz``), globs or paths,
-    sorted, without duplicates.
+    sorted, each once (also when named twice in different ways).
 
     Raises
     ------
@@ -49,6 +49,7 @@ def fleet_files(patterns: Sequence[str]) -> list[Path]:
         Naming every pattern that matches no measurement file.
     """
     out: list[Path] = []
+    seen: set[Path] = set()
     empty = []
     for pat in patterns:
         p = Path(pat)
@@ -61,7 +62,10 @@ def fleet_files(patterns: Sequence[str]) -> list[Path]:
                            and Path(f).is_file())
         if not found:
             empty.append(pat)
-        out += [f for f in found if f not in out]
+        for f in found:  # one task per file, however it is named
+            if f.resolve() not in seen:
+                seen.add(f.resolve())
+                out.append(f)
     if empty:
         raise ValueError("no measurement files (.csv, .csv.gz) in: " + ", ".join(empty))
     return out
@@ -71,6 +75,22 @@ def is_pattern(arg: str) -> bool:
     """True if ``arg`` names several files: a folder, or a glob that is not an existing file."""
     p = Path(arg)
     return p.is_dir() or (not p.exists() and glob.has_magic(arg))
+
+
+def _report_names(files: Sequence[Path]) -> list[str]:
+    """The name of each file's report folder and model file (unique within the fleet)."""
+    taken: set[str] = set()
+    return [_report_name(f, taken) for f in files]
+
+
+def fleet_outputs(files: Sequence[Path], out: str | Path, command: str) -> list[Path]:
+    """The files :func:`run_fleet` writes in ``out`` besides the report folders: the table,
+    its JSON and page, and for ``improve`` each file's model (to check them before the run)."""
+    out = Path(out)
+    paths = [out / "fleet.csv", out / "fleet.json", out / "index.html"]
+    if command == "improve":
+        paths += [out / "models" / f"{n}.toml" for n in _report_names(files)]
+    return paths
 
 
 def _report_name(path: Path, taken: set[str]) -> str:
@@ -202,15 +222,18 @@ class FleetResult:
     table: Path  # fleet.csv
     json: Path  # fleet.json
     index: Path  # index.html
+    interrupted: bool = False  # Ctrl-C: the files not done are rows with status "interrupted"
 
     @property
     def failed(self) -> int:
-        return sum(r["status"] != "ok" for r in self.rows)
+        return sum(r["status"] not in ("ok", "interrupted") for r in self.rows)
 
     def summary_lines(self) -> list[str]:
         """A few lines for a terminal: files, failures, and what was found."""
         ok = [r for r in self.rows if r["status"] == "ok"]
-        lines = [f"{len(self.rows)} files, {len(ok)} done, {self.failed} failed"]
+        lines = [f"{len(self.rows)} files, {len(ok)} done, {self.failed} failed"
+                 + (f", {len(self.rows) - len(ok) - self.failed} not run (interrupted)"
+                    if self.interrupted else "")]
         if self.command == "diagnose":
             counts: dict[str, int] = {}
             for r in ok:
@@ -225,7 +248,7 @@ class FleetResult:
             lines.append(f"held-out error reduced by {red[len(red) // 2]:.1%} (median), "
                          f"{red[0]:.1%} to {red[-1]:.1%}")
         for r in self.rows:
-            if r["status"] != "ok":
+            if r["status"] not in ("ok", "interrupted"):
                 lines.append(f"failed: {r['file']}: {r['error']}")
         return lines
 
@@ -281,11 +304,8 @@ def run_fleet(patterns: Sequence[str], out: str | Path, *, command: str = "diagn
     model = str(Path(model).resolve()) if model is not None else None
     load_model_or_reference(model)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    taken: set[str] = set()
     jobs = []
-    for f in files:
-        name = _report_name(f, taken)
+    for f, name in zip(files, _report_names(files), strict=True):
         rep = str((out / "reports" / name).resolve()) if reports else None
         if command == "diagnose":
             jobs.append((str(f.resolve()), (diagnose_file, rep, model)))
@@ -296,10 +316,13 @@ def run_fleet(patterns: Sequence[str], out: str | Path, *, command: str = "diagn
     cluster = None
     if own:
         client, cluster = open_client(scheduler, workers)
+    out.mkdir(parents=True, exist_ok=True)  # after the engine answered: nothing left if not
     rows: dict[str, dict[str, Any]] = {}
     failed = 0
     if progress:
         progress(0, 0)  # the clock of the ETA starts here
+    interrupted = False
+    futs: dict = {}
     try:
         futs = {client.submit(task[0], p, *task[1:], pure=False): p for p, task in jobs}
         for fut in as_completed(list(futs)):
@@ -313,19 +336,24 @@ def run_fleet(patterns: Sequence[str], out: str | Path, *, command: str = "diagn
             failed += row["status"] != "ok"
             if progress:
                 progress(len(rows), failed)
+    except KeyboardInterrupt:  # the table of the files done so far is still written
+        interrupted = True
+        client.cancel(list(futs))
     finally:
         if own:
             client.close()
             if cluster is not None:
                 cluster.close()
     columns = DIAGNOSE_COLUMNS if command == "diagnose" else IMPROVE_COLUMNS
-    ordered = [{c: rows[p].get(c, "") for c in columns} for p, _ in jobs]
+    not_run = {"status": "interrupted", "error": "not run: the fleet was interrupted"}
+    ordered = [{c: rows.get(p, {"file": p, **not_run}).get(c, "") for c in columns}
+               for p, _ in jobs]
     table = _write_table(out / "fleet.csv", ordered, columns)
     js = out / "fleet.json"
     _write_json(js, {"command": command, "model": model, "effects": list(add),
                      "rows": ordered})
     index = _write_index(out / "index.html", command, ordered, columns, out)
-    return FleetResult(command, ordered, table, js, index)
+    return FleetResult(command, ordered, table, js, index, interrupted)
 
 
 def diagnose_fleet(patterns: Sequence[str], out: str | Path, **kw: Any) -> list[dict[str, Any]]:
