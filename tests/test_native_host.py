@@ -146,8 +146,12 @@ def _run_faults(fault_host: Path, fmu_dir: Path, tmp_path: Path, ident: str, log
     host; returns (op, status, value) per call, the log lines, and stderr. The host must exit 0."""
     fmu = str(fmu_dir / f"{ident}.fmu")
     md = fmpy.read_model_description(fmu)
-    vr = {v.name: v.valueReference for v in md.modelVariables}
     d = Path(fmpy.extract(fmu, unzipdir=tmp_path / "fmu"))
+    # the resources folder as a path and a URI, and an empty folder, for instat:
+    (tmp_path / "empty").mkdir(exist_ok=True)
+    vr = {v.name: v.valueReference for v in md.modelVariables} | {
+        "_res": str(d / "resources"), "_res_uri": (d / "resources").as_uri(),
+        "_empty_uri": (tmp_path / "empty").as_uri()}
     r = subprocess.run([str(fault_host), str(d / "binaries" / "linux64" / f"{ident}.so"),
                         md.guid, (d / "resources").as_uri(), str(int(logging)),
                         *(op.format(**vr) for op in ops)],
@@ -242,3 +246,98 @@ def test_set_rules_follow_the_fmi_state_machine():
     assert rules["Integer"] == [(0, before, "n is a fixed parameter"),
                                 (1, before | MAY_STEP, "e is an input")]
     assert rules["Boolean"] == rules["String"] == []
+
+
+# --- the hostile pass (B6-B9): bad arguments never crash the host -------------------------------
+
+
+def test_native_host_bad_resource_location_is_null_with_a_log_line(fault_host, fmu_dir,
+                                                                   tmp_path):
+    """B6: fmi2Instantiate with a resource location that is not the FMU's resources folder (a
+    missing folder, "", http://, a folder without slavemodule.txt, one whose slavemodule.txt
+    names a missing module) returns NULL with a line through the host's logger; a plain path of
+    the folder works, as a file:// URI does (pythonfmu's parsing); the host goes on."""
+    (tmp_path / "nomodule").mkdir()
+    (tmp_path / "nomodule" / "slavemodule.txt").write_text("nothere\n")
+    bad = ["file:///nonexistent", "", "http://example.com/resources", "{_empty_uri}",
+           (tmp_path / "nomodule").as_uri()]
+    ops = [f"instat:{b}" for b in bad] + ["instat:{_res}", "setup", "enter", "exit",
+                                          "step:0:0.001", "term", "free",
+                                          "instat:{_res_uri}", "free"]
+    calls, logs, _ = _run_faults(fault_host, fmu_dir, tmp_path, "TrajectoryGenerator", False,
+                                 ops)
+    assert [s for _, s, _ in calls] == [4] * len(bad) + [0] * 9
+    assert len(logs) == len(bad), logs  # logged although loggingOn is false: no instance
+    assert all(x.startswith("log [3] logStatusError: mrm-cosim FMU shim: fmi2Instantiate: "
+                            "fmuResourceLocation ") for x in logs), logs
+    assert '"file:///nonexistent" is not this FMU\'s resources folder (no readable ' \
+        "/nonexistent/slavemodule.txt)" in logs[0]
+    assert '"" is not' in logs[1] and '"http://example.com/resources" is not' in logs[2]
+    assert "slavemodule.txt names no readable module" in logs[4] and "nothere.py" in logs[4]
+
+
+@pytest.mark.parametrize("what", ["name", "guid", "location"])
+def test_native_host_null_instantiate_argument_is_null_with_a_log_line(what, fault_host,
+                                                                       fmu_dir, tmp_path):
+    """B7: a NULL instanceName, fmuGUID or fmuResourceLocation: NULL and a log line (pythonfmu's
+    binary threw std::logic_error: SIGABRT)."""
+    ops = [f"inst0:{what}", "inst", "free"]
+    calls, logs, _ = _run_faults(fault_host, fmu_dir, tmp_path, "TrajectoryGenerator", True, ops)
+    assert [s for _, s, _ in calls] == [4, 0, 0]
+    arg = {"name": "instanceName", "guid": "fmuGUID", "location": "fmuResourceLocation"}[what]
+    assert logs == [f"log [3] logStatusError: mrm-cosim FMU shim: fmi2Instantiate: {arg} is "
+                    "NULL"], logs
+
+
+_GETSET = [f"fmi2{k}{t}" for k in ("Set", "Get") for t in ("Real", "Integer", "Boolean", "String")]
+_STATUS = [f"fmi2Get{t}Status" for t in ("", "Real", "Integer", "Boolean", "String")]
+
+
+def test_native_host_null_arrays_and_out_pointers_are_fmi2error(fault_host, fmu_dir, tmp_path):
+    """B8: every Get/Set with a NULL value-reference array, a NULL value array or both (nvr > 0)
+    and every status inquiry with a NULL out-pointer, also in the error state: fmi2Error and a
+    log line, nothing forwarded; nvr = 0 with NULL arrays is fine (fmi2OK). A getter's NULL
+    leaves the instance stepping, a setter's puts it in the error state."""
+    nulls = [f"null:{f}:{n}:{w}" for f in _GETSET for n, w in ((3, "vr"), (1, "value"),
+                                                               (2, "both"))]
+    ops = (["inst", "setup", "enter", "exit", "step:0:0.001"]
+           + [f"null:{f}:1:x" for f in _STATUS] + [f"null:{f}:0:both" for f in _GETSET[4:]]
+           + ["step:0.001:0.001"] + [f"null:{f}:0:both" for f in _GETSET[:4]]
+           + ["step:0.002:0.001"] + nulls + ["step:0.003:0.001"]
+           + [f"null:{f}:1:x" for f in _STATUS] + ["terminated", "term", "free"])
+    calls, logs, _ = _run_faults(fault_host, fmu_dir, tmp_path, "TrajectoryGenerator", True, ops)
+    got = dict(zip(ops, (s for _, s, _ in calls), strict=True))  # nulls are unique
+    status = [s for _, s, _ in calls]
+    n_status = len(_STATUS)
+    assert status[:5] == [0] * 5
+    assert status[5:5 + n_status] == [3] * n_status
+    i = 5 + n_status
+    assert status[i:i + 10] == [0] * 10  # nvr = 0 with NULLs, and the steps between
+    assert all(got[op] == 3 for op in nulls), got
+    assert got["step:0.003:0.001"] == 3  # a setter's NULL: the error state
+    assert status[-n_status - 3:] == [3] * n_status + [0, 0, 0]
+    assert calls[-3][2] == "1"  # fmi2Terminated in the error state
+    null_logs = [x for x in logs if " is NULL; nothing " in x and "fmi2DoStep" not in x]
+    assert "fmi2DoStep at t = 0.003 s in the error state since: fmi2SetReal: vr is NULL" in \
+        "".join(logs)
+    assert len(null_logs) == 2 * n_status + len(nulls), logs
+    assert all(x.startswith("log [3] logStatusError: ") for x in null_logs), null_logs
+    assert "fmi2SetReal: vr is NULL; nothing set" in null_logs[n_status]
+    assert "fmi2GetRealStatus: argument 2 (an out-pointer) is NULL; nothing done" in null_logs[1]
+
+
+def test_native_host_fmu_state_is_refused_and_cancel_step_logs_its_category(fault_host,
+                                                                              fmu_dir, tmp_path):
+    """B9: the FMU-state functions (canGetAndSetFMUstate = false) return fmi2Error with a log
+    line instead of fmi2OK with nothing saved; fmi2CancelStep's "not supported" line has the
+    category logStatusError (pythonfmu gives it ""). Neither stops the stepping."""
+    funcs = ["get", "set", "free", "size", "serialize", "deserialize"]
+    ops = (["inst", "setup", "enter", "exit"] + [f"state:{f}" for f in funcs]
+           + ["cancel", "step:0:0.001", "free"])
+    calls, logs, _ = _run_faults(fault_host, fmu_dir, tmp_path, "TrajectoryGenerator", True, ops)
+    assert [s for _, s, _ in calls] == [0] * 4 + [3] * 7 + [0, 0]
+    names = ["fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate",
+             "fmi2SerializedFMUstateSize", "fmi2SerializeFMUstate", "fmi2DeSerializeFMUstate"]
+    assert logs[:6] == [f"log [3] logStatusError: {n} is not supported: this FMU declares "
+                        "canGetAndSetFMUstate and canSerializeFMUstate false" for n in names]
+    assert logs[6:] == ["log [3] logStatusError: FMI function not supported: fmi2CancelStep"]

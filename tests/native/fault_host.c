@@ -7,7 +7,13 @@
  *
  * OPs: inst, setup, enter, exit, step:T:H, setr:VR:VALUE (VALUE may be nan), seti:VR:VALUE,
  * setb:VR:VALUE, getr:VR, geti:VR, terminated (fmi2GetBooleanStatus), term, reset,
- * nolog (fmi2SetDebugLogging off), free, cycles:N (N more instances, each instantiated,
+ * nolog (fmi2SetDebugLogging off), free,
+ * instat:LOCATION (fmi2Instantiate with that resource location, the rest of the OP, which may
+ * be empty), inst0:WHAT (with NULL for WHAT = name, guid or location),
+ * null:FUNC:NVR:WHICH (FUNC, a Get/Set of the four types, with NULL for WHICH = vr, value or
+ * both, and nvr = NVR; a status inquiry fmi2Get*Status with a NULL out-pointer),
+ * state:FUNC (an FMU-state function with valid arguments), cancel (fmi2CancelStep),
+ * cycles:N (N more instances, each instantiated,
  * initialized, stepped once, terminated and freed; prints the growth of the resident set
  * size over the last N - N/10 of them, in bytes per cycle). A call prints "call OP STATUS [VALUE]", a log message
  * "log [STATUS] CATEGORY: MESSAGE". After the last OP it prints "done" and returns 0 from main,
@@ -78,6 +84,20 @@ int main(int argc, char **argv) {
   SYM(fmi2TerminateTYPE, fmi2Terminate)
   SYM(fmi2ResetTYPE, fmi2Reset)
   SYM(fmi2FreeInstanceTYPE, fmi2FreeInstance)
+  SYM(fmi2SetStringTYPE, fmi2SetString)
+  SYM(fmi2GetBooleanTYPE, fmi2GetBoolean)
+  SYM(fmi2GetStringTYPE, fmi2GetString)
+  SYM(fmi2GetStatusTYPE, fmi2GetStatus)
+  SYM(fmi2GetRealStatusTYPE, fmi2GetRealStatus)
+  SYM(fmi2GetIntegerStatusTYPE, fmi2GetIntegerStatus)
+  SYM(fmi2GetStringStatusTYPE, fmi2GetStringStatus)
+  SYM(fmi2CancelStepTYPE, fmi2CancelStep)
+  SYM(fmi2GetFMUstateTYPE, fmi2GetFMUstate)
+  SYM(fmi2SetFMUstateTYPE, fmi2SetFMUstate)
+  SYM(fmi2FreeFMUstateTYPE, fmi2FreeFMUstate)
+  SYM(fmi2SerializedFMUstateSizeTYPE, fmi2SerializedFMUstateSize)
+  SYM(fmi2SerializeFMUstateTYPE, fmi2SerializeFMUstate)
+  SYM(fmi2DeSerializeFMUstateTYPE, fmi2DeSerializeFMUstate)
   /* static: the FMU may keep the pointer until fmi2FreeInstance */
   static fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
   fmi2Boolean logging = atoi(argv[4]) ? fmi2True : fmi2False;
@@ -102,6 +122,80 @@ int main(int argc, char **argv) {
     if (!strcmp(op, "inst")) {
       c = fmi2Instantiate("native", fmi2CoSimulation, argv[2], argv[3], &cb, fmi2False, logging);
       st = c ? fmi2OK : fmi2Fatal;
+    } else if (!strcmp(op, "instat")) {
+      fmi2Component d = fmi2Instantiate("native", fmi2CoSimulation, argv[2], arg ? arg + 1 : "",
+                                        &cb, fmi2False, logging);
+      if (d) c = d;
+      st = d ? fmi2OK : fmi2Fatal;
+    } else if (!strcmp(op, "inst0")) {
+      const char *what = arg ? arg + 1 : "";
+      fmi2Component d = fmi2Instantiate(strcmp(what, "name") ? "native" : NULL, fmi2CoSimulation,
+                                        strcmp(what, "guid") ? argv[2] : NULL,
+                                        strcmp(what, "location") ? argv[3] : NULL, &cb,
+                                        fmi2False, logging);
+      if (d) c = d;
+      st = d ? fmi2OK : fmi2Fatal;
+    } else if (!strcmp(op, "null")) {
+      /* null:FUNC:NVR:WHICH */
+      char fn[64] = "", which[16] = "both";
+      unsigned long nvr = 1;
+      const char *q = arg ? arg + 1 : "";
+      size_t k = strcspn(q, ":");
+      if (k >= sizeof fn) return 2;
+      memcpy(fn, q, k);
+      fn[k] = '\0';
+      if (q[k]) {
+        char *end;
+        nvr = strtoul(q + k + 1, &end, 10);
+        if (*end == ':' && strlen(end + 1) < sizeof which) strcpy(which, end + 1);
+      }
+      static fmi2ValueReference vrs[8];
+      static fmi2Real rv[8];
+      static fmi2Integer iv[8];
+      static fmi2Boolean bv[8];
+      static fmi2String sv[8] = {"", "", "", "", "", "", "", ""};
+      if (nvr > 8) return 2;
+      int null_vr = strcmp(which, "value") != 0, null_v = strcmp(which, "vr") != 0;
+      const fmi2ValueReference *v = null_vr ? NULL : vrs;
+      if (!strcmp(fn, "fmi2SetReal")) st = fmi2SetReal(c, v, nvr, null_v ? NULL : rv);
+      else if (!strcmp(fn, "fmi2SetInteger")) st = fmi2SetInteger(c, v, nvr, null_v ? NULL : iv);
+      else if (!strcmp(fn, "fmi2SetBoolean")) st = fmi2SetBoolean(c, v, nvr, null_v ? NULL : bv);
+      else if (!strcmp(fn, "fmi2SetString")) st = fmi2SetString(c, v, nvr, null_v ? NULL : sv);
+      else if (!strcmp(fn, "fmi2GetReal")) st = fmi2GetReal(c, v, nvr, null_v ? NULL : rv);
+      else if (!strcmp(fn, "fmi2GetInteger")) st = fmi2GetInteger(c, v, nvr, null_v ? NULL : iv);
+      else if (!strcmp(fn, "fmi2GetBoolean")) st = fmi2GetBoolean(c, v, nvr, null_v ? NULL : bv);
+      else if (!strcmp(fn, "fmi2GetString")) st = fmi2GetString(c, v, nvr, null_v ? NULL : sv);
+      else if (!strcmp(fn, "fmi2GetStatus")) st = fmi2GetStatus(c, fmi2DoStepStatus, NULL);
+      else if (!strcmp(fn, "fmi2GetRealStatus"))
+        st = fmi2GetRealStatus(c, fmi2LastSuccessfulTime, NULL);
+      else if (!strcmp(fn, "fmi2GetIntegerStatus"))
+        st = fmi2GetIntegerStatus(c, fmi2DoStepStatus, NULL);
+      else if (!strcmp(fn, "fmi2GetBooleanStatus"))
+        st = fmi2GetBooleanStatus(c, fmi2Terminated, NULL);
+      else if (!strcmp(fn, "fmi2GetStringStatus"))
+        st = fmi2GetStringStatus(c, fmi2PendingStatus, NULL);
+      else {
+        fprintf(stderr, "unknown function %s\n", fn);
+        return 2;
+      }
+    } else if (!strcmp(op, "state")) {
+      const char *fn = arg ? arg + 1 : "";
+      fmi2FMUstate state = NULL;
+      size_t size = 0;
+      fmi2Byte bytes[16] = {0};
+      if (!strcmp(fn, "get")) st = fmi2GetFMUstate(c, &state);
+      else if (!strcmp(fn, "set")) st = fmi2SetFMUstate(c, state);
+      else if (!strcmp(fn, "free")) st = fmi2FreeFMUstate(c, &state);
+      else if (!strcmp(fn, "size")) st = fmi2SerializedFMUstateSize(c, state, &size);
+      else if (!strcmp(fn, "serialize")) st = fmi2SerializeFMUstate(c, state, bytes, sizeof bytes);
+      else if (!strcmp(fn, "deserialize"))
+        st = fmi2DeSerializeFMUstate(c, bytes, sizeof bytes, &state);
+      else {
+        fprintf(stderr, "unknown state function %s\n", fn);
+        return 2;
+      }
+    } else if (!strcmp(op, "cancel")) {
+      st = fmi2CancelStep(c);
     } else if (!strcmp(op, "setup")) {
       st = fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0);
     } else if (!strcmp(op, "enter")) {

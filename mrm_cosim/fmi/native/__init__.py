@@ -52,6 +52,11 @@ _HANDWRITTEN = {"fmi2GetTypesPlatform", "fmi2GetVersion", "fmi2Instantiate", "fm
                 "fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean", "fmi2SetString",
                 "fmi2GetBooleanStatus"}
 
+#: the FMU-state functions: refused with fmi2Error (the FMUs declare canGetAndSetFMUstate and
+#: canSerializeFMUstate false; pythonfmu's binary returns fmi2OK from them and restores nothing)
+_FMU_STATE = {"fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate",
+              "fmi2SerializedFMUstateSize", "fmi2SerializeFMUstate", "fmi2DeSerializeFMUstate"}
+
 _TYPEDEF = re.compile(r"typedef\s+([\w\s\*]+?)\s*\b(fmi2\w+)TYPE\s*\(([^)]*)\)\s*;", re.S)
 _PARAM = re.compile(r"^(?P<type>.*?)(?P<name>\b[A-Za-z_]\w*)?\s*(?P<array>\[\s*\])?$", re.S)
 
@@ -63,17 +68,44 @@ class Function:
     params: tuple[tuple[str, str], ...]  # (type, array suffix "" or "[]") for a0, a1, ...
 
     def definition(self) -> str:
-        """A forwarder: the instance looked up in the registry (``enter``), the call made on
-        pythonfmu's component, its status raised to fmi2Error if the slave logged an error
-        (``leave``; these functions, getters and inquiries, do not enter the error state)."""
+        """A forwarder: the instance looked up in the registry (``enter``), NULL arrays and
+        out-pointers refused (``null_argument``), the call made on pythonfmu's component, its
+        status raised to fmi2Error if the slave logged an error (``leave``; these functions,
+        getters and inquiries, do not enter the error state). An FMU-state function is refused
+        (``not_supported``)."""
         if self.result != "fmi2Status" or not self.params or self.params[0][0] != "fmi2Component":
             raise ValueError(f"{self.name}: a forwarder needs an fmi2Component and an fmi2Status")
         args = ", ".join(f"{t} a{i}{arr}" for i, (t, arr) in enumerate(self.params))
+        if self.name in _FMU_STATE:
+            return (f"{self.result} {self.name}({args}) {{\n"
+                    + "".join(f"  (void)a{i};\n" for i in range(1, len(self.params)))
+                    + f"  return not_supported(a0, \"{self.name}\");\n}}\n")
         names = ", ".join(["r->c", *(f"a{i}" for i in range(1, len(self.params)))])
         return (f"{self.result} {self.name}({args}) {{\n"
                 f"  inst *r = enter(a0, \"{self.name}\");\n"
                 f"  if (!r || !p_{self.name}) return fmi2Error;\n"
-                f"  return leave(r, p_{self.name}({names}), \"{self.name}\", 0);\n}}\n")
+                + self._null_checks()
+                + f"  return leave(r, p_{self.name}({names}), \"{self.name}\", 0);\n}}\n")
+
+    def _null_checks(self) -> str:
+        """The tests that keep a NULL argument from pythonfmu's binary, which dereferences it:
+        an out-pointer (``fmi2Real*``) always, an array when a size of the call is not 0 (FMI
+        allows NULL arrays with nvr = 0). One branch per argument, not taken on the hot path."""
+        sizes = [f"a{i}" for i, (t, arr) in enumerate(self.params) if t == "size_t" and not arr]
+        any_size = " || ".join(sizes) or "1"
+        out = []
+        for i, (t, arr) in enumerate(self.params[1:], 1):
+            if arr:
+                cond = f"({any_size}) && !a{i}" if sizes else f"!a{i}"
+            elif t.endswith("*"):
+                cond = f"!a{i}"
+            else:
+                continue
+            what = "an array" if arr else "an out-pointer"
+            out.append(f"  if (__builtin_expect({cond}, 0))\n"
+                       f"    return null_argument(r, \"{self.name}\", "
+                       f"\"argument {i} ({what})\", 0);\n")
+        return "".join(out)
 
 
 def fmi2_header_dir() -> Path:
