@@ -305,6 +305,23 @@ def test_event_mode_call_is_logged_not_fatal(fmu3_dir):
                             "without event mode"]
 
 
+@pytest.mark.parametrize("name", ["MRMPlant", "TrajectoryGenerator"])
+def test_do_step_after_terminate_is_fmi3_error_until_reset(fmu3_dir, name):
+    """doStep, terminate, doStep: the second doStep is fmi3Error with a log line (pythonfmu3's
+    binary stepped on with fmi3OK); the outputs can still be read; reset and a new run step."""
+    calls = [["instantiate"], ["enter"], ["exit"], ["step", 0.0, 1e-3], ["terminate"],
+             ["step", 1e-3, 1e-3], ["step", 2e-3, 1e-3], ["reset"], ["enter"], ["exit"],
+             ["step", 0.0, 1e-3], ["free"]]
+    got = run_sequence3(str(fmu3_dir / f"{name}.fmu"), calls)
+    _check_host(got, [OK] * 5 + [ERROR, ERROR] + [OK] * 5)
+    assert got["calls"][5]["value"] is None  # fmpy raised on fmi3Error
+    assert got["calls"][10]["value"][1] is False  # after reset: terminateSimulation false
+    assert _errors(got) == [
+        "fmi3DoStep at t = 0.001 s after fmi3Terminate (fmi3Reset first)",
+        "in the error state since: fmi3DoStep at t = 0.001 s after fmi3Terminate (fmi3Reset "
+        "first)"], got["logs"]
+
+
 SIMULATE_BAD = """
 import gc, json, sys, fmpy
 from fmpy.fmi1 import FMICallException

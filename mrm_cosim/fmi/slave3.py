@@ -23,6 +23,8 @@ later. What pythonfmu3 lets Python choose:
 * every other entry point (``fmi3ExitInitializationMode``, ``fmi3Set*``, ``fmi3Get*``) returns
   nothing to the binary, which answers fmi3OK: a bad parameter or a refused set is a log line
   with status fmi3Error and the *error state*, so the next ``fmi3DoStep`` returns fmi3Error;
+* ``fmi3DoStep`` after ``fmi3Terminate`` is fmi3Error with a log line and the error state
+  (pythonfmu3's binary would step on), as the FMI 2 shim does;
 * ``fmi3Reset`` makes a new Python instance (the error state ends).
 """
 
@@ -199,6 +201,7 @@ class MrmSlave3(Fmi3Slave):
         guard_exit(res, type(self).__name__)
         self._mrm_error: str | None = None
         self._mrm_initialized = False
+        self._mrm_terminated = False
         self._core = None
 
     @abstractmethod
@@ -224,9 +227,19 @@ class MrmSlave3(Fmi3Slave):
             self._core = None
             self.fail(f"initialization failed: {_describe(exc)}")
 
+    def terminate(self):
+        # pythonfmu3's binary steps on after fmi3Terminate; FMI 3.0's co-simulation state
+        # machine allows no fmi3DoStep in Terminated (getters, fmi3Reset, fmi3FreeInstance), as
+        # the FMI 2 shim enforces
+        self._mrm_terminated = True
+
     def do_step(self, current_time, step_size):
-        if self._mrm_error is not None:
-            self.log(f"in the error state since: {self._mrm_error}", Fmi3Status.error)
+        if self._mrm_error is not None or self._mrm_terminated:
+            if self._mrm_error is None:
+                self.fail(f"fmi3DoStep at t = {current_time:.9g} s after fmi3Terminate "
+                          "(fmi3Reset first)")
+            else:
+                self.log(f"in the error state since: {self._mrm_error}", Fmi3Status.error)
             return _FAILED
         if self._core is None:
             self.fail("fmi3DoStep before fmi3ExitInitializationMode")
