@@ -499,3 +499,22 @@ def test_export_onto_a_component_fmu_is_refused(fmu_dir, tmp_path, capsys, comma
     refused(capsys, [command, SMOKE, "--fmu-dir", fmus, "-o", fmus / "MRMPlant.fmu"],
             r"-o .*MRMPlant.fmu: is the input file .*MRMPlant.fmu; refusing to overwrite it")
     assert (fmus / "MRMPlant.fmu").read_bytes() == before
+
+
+def test_an_fmu_of_another_version_is_named_for_a_rebuild(fmu_dir):
+    """A stale build (an estimator FMU declaring a parameter this version has not) is refused
+    with the advice to rebuild, not as the user's unknown parameter."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from mrm_cosim.cosim.scenario import _read_fmu, check_parameter_ranges
+
+    path = fmu_dir / "RarkfEstimator.fmu"
+    info = _read_fmu(str(path), path.stat().st_mtime)
+    old = SimpleNamespace(name="W_old", causality="parameter", start="1e-7", type="Real")
+    stale = replace(info, variables={**info.variables, "W_old": old})
+    (msg,) = check_parameter_ranges("estimator_1", stale, {})
+    assert re.search(r"components.estimator_1: RarkfEstimator.fmu declares parameters this "
+                     r"version of mrm-cosim does not know \(W_old\): it was built by another "
+                     r"version; rebuild it", msg), msg
+    assert check_parameter_ranges("estimator_1", info, {}) == []

@@ -499,7 +499,15 @@ def check_parameter_ranges(name: str, info: FmuInfo, values: dict[str, Any]) -> 
     try:
         check(full)
     except (ParameterError, ValueError, TypeError, OverflowError) as exc:
-        return [f"components.{name}.parameters: {exc}"]
+        msg = str(exc)
+        if "unknown" in msg and "parameter(s): " in msg:
+            names = msg.split("parameter(s): ", 1)[1].split(", ")
+            if not any(n in given for n in names):
+                # parameters the FMU itself declares: it was built by another version
+                return [f"components.{name}: {Path(info.path).name} declares parameters this "
+                        f"version of mrm-cosim does not know ({', '.join(names)}): it was "
+                        "built by another version; rebuild it (mrm-cosim build)"]
+        return [f"components.{name}.parameters: {msg}"]
     return []
 
 
