@@ -26,6 +26,7 @@ import sys
 from abc import ABCMeta, abstractmethod
 from collections.abc import Callable, Iterable, Mapping
 from types import FunctionType
+from typing import Any
 
 from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
@@ -210,7 +211,75 @@ class _DefinedOnce(ABCMeta):
         return super().__new__(mcls, name, bases, ns, **kwargs)
 
 
-class MrmSlave(Fmi2Slave, metaclass=_DefinedOnce):
+class FaultHandling:
+    """The error state of the project's FMUs, for FMI 2 (:class:`MrmSlave`) and FMI 3
+    (:class:`mrm_cosim.fmi.slave3.MrmSlave3`): one definition of what a failure does.
+
+    A class using it puts it before pythonfmu's slave class and sets :attr:`FMI` (the prefix of
+    the call names in log lines) and :attr:`ERROR` (that API's error status). The hot-path
+    setters and getters stay in the classes themselves (inlined, one frame fewer).
+    """
+
+    FMI = "fmi2"
+    ERROR: Any = Fmi2Status.error
+
+    def fail(self, message: str) -> None:
+        """Log ``message`` with the error status and enter the error state (kept until the
+        FMI reset, which makes a new instance)."""
+        if self._mrm_error is None:
+            self._mrm_error = one_line(message)
+        self.log(one_line(message), self.ERROR)
+
+    def exit_initialization_mode(self):
+        self._mrm_initialized = True
+        try:
+            self.start()
+        except Exception as exc:  # noqa: BLE001 - see the module doc
+            self._core = None
+            self.fail(f"initialization failed: {_describe(exc)}")
+
+    def do_step(self, current_time, step_size) -> bool:
+        """One communication step of :meth:`step`; False in the error state or on failure."""
+        if self._mrm_error is not None:
+            self.log(f"in the error state since: {self._mrm_error}", self.ERROR)
+            return False
+        if self._core is None:
+            self.fail(f"{self.FMI}DoStep before {self.FMI}ExitInitializationMode")
+            return False
+        try:
+            msg = self.step(current_time, step_size)
+        except Exception as exc:  # noqa: BLE001
+            msg = f"step from t = {current_time:.6g} s failed: {_describe(exc)}"
+        if msg is None:
+            return True
+        self.fail(msg)
+        return False
+
+    def _set(self, setter: Callable, kind: str, vrs: list[int], values: list) -> None:
+        """``setter(self, vrs, values)``, refused after initialization for parameters and
+        outputs (FMI 2.0 4.2.4; FMI 3.0 the same), any failure logged."""
+        try:
+            if self._mrm_initialized:
+                fixed = self._mrm_fixed
+                refused = [fixed[vr] for vr in vrs if vr in fixed]
+                if refused:
+                    self.fail(f"{self.FMI}Set{kind} refused after initialization: "
+                              f"{', '.join(refused)}")
+                    return
+            setter(self, vrs, values)
+        except Exception as exc:  # noqa: BLE001 - an unknown reference, a wrong type
+            self.fail(f"{self.FMI}Set{kind} failed: {_describe(exc)}")
+
+    def _get(self, getter: Callable, kind: str, vrs: list[int], missing: object) -> list:
+        try:
+            return getter(self, vrs)
+        except Exception as exc:  # noqa: BLE001
+            # the binary reads exactly as many values back as it asked for: answer each
+            self.log(one_line(f"{self.FMI}Get{kind} failed: {_describe(exc)}"), self.ERROR)
+            return [missing] * len(vrs)
+
+
+class MrmSlave(FaultHandling, Fmi2Slave, metaclass=_DefinedOnce):
     """Base of the project's FMUs: every FMI entry point catches everything (see module doc).
 
     A subclass declares its ports in ``__init__`` (:func:`declare`) and implements
@@ -244,56 +313,6 @@ class MrmSlave(Fmi2Slave, metaclass=_DefinedOnce):
     def step(self, current_time: float, step_size: float) -> str | None:
         """Advance the core by one communication step; an error message or None."""
 
-    def fail(self, message: str) -> None:
-        """Log ``message`` with fmi2Error and enter the error state (kept until fmi2Reset,
-        which makes a new instance)."""
-        if self._mrm_error is None:
-            self._mrm_error = one_line(message)
-        self.log(one_line(message), Fmi2Status.error)
-
-    # --- the FMI entry points: none of them lets an exception out ---------------------------
-    def exit_initialization_mode(self):
-        self._mrm_initialized = True
-        try:
-            self.start()
-        except Exception as exc:  # noqa: BLE001 - see the module doc
-            self._core = None
-            self.fail(f"initialization failed: {_describe(exc)}")
-
-    def do_step(self, current_time, step_size):
-        if self._mrm_error is not None:
-            self.log(f"in the error state since: {self._mrm_error}", Fmi2Status.error)
-            return False
-        if self._core is None:
-            self.fail("fmi2DoStep before fmi2ExitInitializationMode")
-            return False
-        try:
-            msg = self.step(current_time, step_size)
-        except Exception as exc:  # noqa: BLE001
-            msg = f"step from t = {current_time:.6g} s failed: {_describe(exc)}"
-        if msg is None:
-            return True
-        self.fail(msg)
-        return False
-
-    def _refused(self, vrs: list[int]) -> list[str]:
-        """Why the host may not set these variables now (FMI 2.0, 4.2.4: after initialization
-        only inputs; outputs, computed by the FMU, not then either)."""
-        if not self._mrm_initialized:
-            return []
-        fixed = self._mrm_fixed
-        return [fixed[vr] for vr in vrs if vr in fixed]
-
-    def _set(self, setter: Callable, kind: str, vrs: list[int], values: list) -> None:
-        try:
-            refused = self._refused(vrs)
-            if refused:
-                self.fail(f"fmi2Set{kind} refused after initialization: {', '.join(refused)}")
-                return
-            setter(self, vrs, values)
-        except Exception as exc:  # noqa: BLE001 - an unknown reference, a wrong type
-            self.fail(f"fmi2Set{kind} failed: {_describe(exc)}")
-
     def set_real(self, vrs, values):
         # the hot path (several calls per step): _set's checks inlined, one frame fewer
         try:
@@ -312,14 +331,6 @@ class MrmSlave(Fmi2Slave, metaclass=_DefinedOnce):
 
     def set_string(self, vrs, values):
         self._set(Fmi2Slave.set_string, "String", vrs, values)
-
-    def _get(self, getter: Callable, kind: str, vrs: list[int], missing: object) -> list:
-        try:
-            return getter(self, vrs)
-        except Exception as exc:  # noqa: BLE001
-            # pythonfmu reads exactly len(vrs) values back: answer each of them
-            self.log(one_line(f"fmi2Get{kind} failed: {_describe(exc)}"), Fmi2Status.error)
-            return [missing] * len(vrs)
 
     def read_real(self, vrs: list[int]) -> list[float]:
         """Real values by reference (the outputs by attribute); a subclass may serve its

@@ -48,6 +48,7 @@ from pythonfmu3.unit import Unit
 
 from mrm_cosim.fmi.slave import (
     _ARTICLE,
+    FaultHandling,
     _describe,
     instance_start_values,
     one_line,
@@ -176,7 +177,7 @@ def guard_exit(resources: str | None, model_identifier: str) -> bool:
     return _guard_exit(so)
 
 
-class MrmSlave3(Fmi3Slave):
+class MrmSlave3(FaultHandling, Fmi3Slave):
     """Base of the project's FMI 3.0 FMUs, the same interface as
     :class:`mrm_cosim.fmi.slave.MrmSlave`: a subclass declares its ports in ``__init__``
     (:func:`declare`), implements :meth:`start` and :meth:`step` (which may raise or return an
@@ -212,20 +213,8 @@ class MrmSlave3(Fmi3Slave):
     def step(self, current_time: float, step_size: float) -> str | None:
         """Advance the core by one communication step; an error message or None."""
 
-    def fail(self, message: str) -> None:
-        """Log ``message`` with fmi3Error and enter the error state (until fmi3Reset)."""
-        if self._mrm_error is None:
-            self._mrm_error = one_line(message)
-        self.log(one_line(message), Fmi3Status.error)
-
-    # --- the FMI entry points: none of them lets an exception out ---------------------------
-    def exit_initialization_mode(self):
-        self._mrm_initialized = True
-        try:
-            self.start()
-        except Exception as exc:  # noqa: BLE001 - see the module doc
-            self._core = None
-            self.fail(f"initialization failed: {_describe(exc)}")
+    FMI = "fmi3"
+    ERROR = Fmi3Status.error
 
     def terminate(self):
         # pythonfmu3's binary steps on after fmi3Terminate; FMI 3.0's co-simulation state
@@ -234,38 +223,14 @@ class MrmSlave3(Fmi3Slave):
         self._mrm_terminated = True
 
     def do_step(self, current_time, step_size):
-        if self._mrm_error is not None or self._mrm_terminated:
-            if self._mrm_error is None:
-                self.fail(f"fmi3DoStep at t = {current_time:.9g} s after fmi3Terminate "
-                          "(fmi3Reset first)")
-            else:
-                self.log(f"in the error state since: {self._mrm_error}", Fmi3Status.error)
+        if self._mrm_terminated and self._mrm_error is None:
+            self.fail(f"fmi3DoStep at t = {current_time:.9g} s after fmi3Terminate "
+                      "(fmi3Reset first)")
             return _FAILED
-        if self._core is None:
-            self.fail("fmi3DoStep before fmi3ExitInitializationMode")
+        if not FaultHandling.do_step(self, current_time, step_size):
             return _FAILED
-        try:
-            msg = self.step(current_time, step_size)
-        except Exception as exc:  # noqa: BLE001
-            msg = f"step from t = {current_time:.6g} s failed: {_describe(exc)}"
-        if msg is None:
-            self.time = current_time + step_size
-            return _OK
-        self.fail(msg)
-        return _FAILED
-
-    def _set(self, setter: Callable, kind: str, vrs: list[int], values: list) -> None:
-        try:
-            if self._mrm_initialized:
-                fixed = self._mrm_fixed
-                refused = [fixed[vr] for vr in vrs if vr in fixed]
-                if refused:
-                    self.fail(f"fmi3Set{kind} refused after initialization: "
-                              f"{', '.join(refused)}")
-                    return
-            setter(self, vrs, values)
-        except Exception as exc:  # noqa: BLE001 - an unknown reference, a wrong type
-            self.fail(f"fmi3Set{kind} failed: {_describe(exc)}")
+        self.time = current_time + step_size
+        return _OK
 
     def set_float64(self, vrs, values):
         # the hot path (several calls per step): _set's checks inlined, one frame fewer
@@ -291,14 +256,6 @@ class MrmSlave3(Fmi3Slave):
 
     def set_string(self, vrs, values):
         self._set(Fmi3Slave.set_string, "String", vrs, values)
-
-    def _get(self, getter: Callable, kind: str, vrs: list[int], missing: object) -> list:
-        try:
-            return getter(self, vrs)
-        except Exception as exc:  # noqa: BLE001
-            # the binary reads exactly nValues items back: answer each reference
-            self.log(one_line(f"fmi3Get{kind} failed: {_describe(exc)}"), Fmi3Status.error)
-            return [missing] * len(vrs)
 
     def read_real(self, vrs: list[int]) -> list[float]:
         """Float64 values by reference (the outputs by attribute); a subclass may serve its
