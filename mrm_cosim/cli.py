@@ -1,6 +1,7 @@
 """mrm-cosim: co-simulate a harmonic-drive robot arm, and compare the model with measurements.
 
-Commands: ``build`` the FMUs, ``run`` a scenario, ``export-ssp`` it for other FMI tools (or
+Commands: ``build`` the FMUs, write a closed-loop ``scenario`` for an arm file, ``run`` a
+scenario, ``export-ssp`` it for other FMI tools (or
 ``export-container`` it as one FMU),
 ``figures`` of the paper's experiment, ``synth`` a measurement file, ``replay`` one, and
 ``compare``, ``diagnose``, ``improve`` the model against one. ``mrm-cosim COMMAND --help`` shows
@@ -71,6 +72,35 @@ def cmd_build(args: argparse.Namespace) -> int:
             raise UserError(str(exc)) from None
     for p in build_all(args.out, arm_file=args.arm, fmi_version=args.fmi):
         print(p)
+    return 0
+
+
+def cmd_scenario(args: argparse.Namespace) -> int:
+    """Write the paper's closed loop for an arm file as a scenario (mrm_cosim.cosim.generate)."""
+    from mrm_cosim.arm import load_arm
+    from mrm_cosim.cosim.generate import check_fmus, write_scenario
+    from mrm_cosim.params import ParameterError
+
+    try:
+        arm = load_arm(args.arm)
+    except ParameterError as exc:
+        raise UserError(str(exc)) from None
+    _out(args.output, "file", "-o", args.arm)
+    problems = check_fmus(arm, Path(args.fmu_dir), args.arm)
+    if problems:
+        raise UserError("; ".join(problems))
+    options = {k: v for k, v in (("stop_time", args.stop_time), ("step", args.step),
+                                 ("algorithm", args.algorithm), ("amplitude", args.amplitude),
+                                 ("frequency", args.frequency), ("name", args.name))
+               if v is not None}
+    try:
+        p = write_scenario(args.arm, args.output, fmu_dir=args.fmu_dir, **options)
+    except ParameterError as exc:
+        raise UserError(str(exc)) from None
+    print(f"{p}: the closed loop of the {arm.n}-joint arm {args.arm}")
+    if not (Path(args.fmu_dir) / "MRMPlant.fmu").is_file():
+        print(f"note: build its FMUs first: mrm-cosim build --arm {args.arm} --out "
+              f"{args.fmu_dir}", file=sys.stderr)
     return 0
 
 
@@ -561,6 +591,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help="FMI version of the FMUs: 2 (default, pythonfmu) or 3 (pythonfmu3, "
                         "docs/fmi_versions.md)")
     b.set_defaults(func=cmd_build)
+    sc = sub.add_parser("scenario", help="write the paper's closed loop for an arm file as a "
+                        "scenario (one estimator and controller per joint)")
+    sc.add_argument("--arm", required=True, metavar="ARM.toml",
+                    help="arm file (docs/arm_file.md)")
+    sc.add_argument("-o", "--output", required=True, metavar="SCEN.toml",
+                    help="scenario file to write")
+    sc.add_argument("--fmu-dir", default="build/fmus",
+                    help="folder of the FMUs built with `mrm-cosim build --arm ARM.toml --out "
+                         "DIR` (default build/fmus); the scenario names them relative to itself")
+    sc.add_argument("--stop-time", type=float, default=None, help="stop time (s, default 80)")
+    sc.add_argument("--step", type=float, default=None,
+                    help="communication step (s, default the arm's h_s)")
+    sc.add_argument("--algorithm", choices=["jacobi", "gauss-seidel"], default=None,
+                    help="stepping order (default jacobi, the paper scenario's)")
+    sc.add_argument("--amplitude", type=float, default=None,
+                    help="every joint's reference sinusoid, rad (default 0.5, the paper's)")
+    sc.add_argument("--frequency", type=float, default=None,
+                    help="its frequency, Hz (default 0.5)")
+    sc.add_argument("--name", default=None, help="scenario name (default: the file's stem)")
+    sc.set_defaults(func=cmd_scenario)
     r = sub.add_parser("replay", help="drive the model open loop with a file's tau_cmd")
     r.add_argument("data", help="measurement file (.csv or .csv.gz, docs/measurements.md)")
     r.add_argument("--stop-time", type=float, default=None, help="seconds to replay (default: all)")

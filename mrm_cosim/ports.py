@@ -94,8 +94,14 @@ CONTROLLER_OUTPUTS: list[Port] = [
 ]
 
 # --- trajectory generator: sums of sinusoids with a smooth start (mrm_cosim.trajectory) ---
-TRAJECTORY_OUTPUTS: list[Port] = (
-    _joints("q_d", "output", "rad", "desired link angle")
-    + _joints("q_d_dot", "output", "rad/s", "desired link speed")
-    + _joints("q_d_ddot", "output", "rad/s2", "desired link acceleration")
-)
+def trajectory_outputs(n: int) -> list[Port]:
+    """The trajectory generator's outputs for ``n`` joints, grouped by signal."""
+    return (
+        _joints("q_d", "output", "rad", "desired link angle", n)
+        + _joints("q_d_dot", "output", "rad/s", "desired link speed", n)
+        + _joints("q_d_ddot", "output", "rad/s2", "desired link acceleration", n)
+    )
+
+
+# the 2-DOF TrajectoryGenerator (built without an arm file)
+TRAJECTORY_OUTPUTS: list[Port] = trajectory_outputs(2)

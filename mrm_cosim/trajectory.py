@@ -14,68 +14,60 @@ paper does not give the frequency, 0.5 Hz is used, with a 1 s ramp.
 
 :class:`TrajectoryParams` is flat (``amp_i_k``, ``freq_i_k``, ``phase_i_k`` for ``k = 1..3``,
 ``offset_i``, ``t_ramp``) so that every field is an FMU parameter of
-``fmus/trajectory_generator.py``.
+``fmus/trajectory_generator.py``. It is the 2-joint class of :func:`trajectory_params`, which
+derives the same fields for any joint count from one declaration per joint (the
+TrajectoryGenerator built with ``mrm-cosim build --arm`` has the arm's joint count).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
-from typing import Any
+import re
+from dataclasses import fields, make_dataclass, replace
+from functools import cache
+from typing import Any, ClassVar
 
 import numpy as np
 
 from mrm_cosim.params import ParameterError, param
 
+#: joints of the default reference (the 2-DOF arm); :func:`trajectory_params` makes any count
 N_JOINTS = 2
+#: sinusoid components per joint
 N_COMP = 3
+#: most joints a reference may have (an arm has 1..7, ``mrm_cosim.arm.MAX_JOINTS``)
+MAX_JOINTS = 7
 
 _NONNEG = dict(lo=0.0, lo_open=False)
+#: the paper's reference on every joint: component 1 of 0.5 rad at 0.5 Hz
+PAPER_AMPLITUDE, PAPER_FREQUENCY = 0.5, 0.5
 
 
-@dataclass(frozen=True)
-class TrajectoryParams:
-    """Sum-of-sinusoid reference, three components per joint (unused ones: amplitude 0)."""
+def _joint_fields(i: int) -> list[tuple[str, type, Any]]:
+    """The fields of joint ``i``'s reference: ``amp_i_k, freq_i_k, phase_i_k`` for k = 1..3,
+    declared once here for every joint (component 1 defaults to the paper's sinusoid)."""
+    out: list[tuple[str, type, Any]] = []
+    for k in range(1, N_COMP + 1):
+        first = k == 1
+        what = f"joint {i}, component {k}"
+        out += [
+            (f"amp_{i}_{k}", float, param(PAPER_AMPLITUDE if first else 0.0, "rad",
+                                          f"{what}: amplitude", lo=-10.0, hi=10.0)),
+            (f"freq_{i}_{k}", float, param(PAPER_FREQUENCY if first else 0.0, "Hz",
+                                           f"{what}: frequency", lo=0.0, hi=50.0,
+                                           lo_open=False)),
+            (f"phase_{i}_{k}", float, param(0.0, "rad", f"{what}: phase")),
+        ]
+    return out
 
-    amp_1_1: float = param(0.5, "rad", "joint 1, component 1: amplitude", lo=-10.0, hi=10.0)
-    freq_1_1: float = param(
-        0.5, "Hz", "joint 1, component 1: frequency", lo=0.0, hi=50.0, lo_open=False
-    )
-    phase_1_1: float = param(0.0, "rad", "joint 1, component 1: phase")
-    amp_1_2: float = param(0.0, "rad", "joint 1, component 2: amplitude", lo=-10.0, hi=10.0)
-    freq_1_2: float = param(
-        0.0, "Hz", "joint 1, component 2: frequency", lo=0.0, hi=50.0, lo_open=False
-    )
-    phase_1_2: float = param(0.0, "rad", "joint 1, component 2: phase")
-    amp_1_3: float = param(0.0, "rad", "joint 1, component 3: amplitude", lo=-10.0, hi=10.0)
-    freq_1_3: float = param(
-        0.0, "Hz", "joint 1, component 3: frequency", lo=0.0, hi=50.0, lo_open=False
-    )
-    phase_1_3: float = param(0.0, "rad", "joint 1, component 3: phase")
-    amp_2_1: float = param(0.5, "rad", "joint 2, component 1: amplitude", lo=-10.0, hi=10.0)
-    freq_2_1: float = param(
-        0.5, "Hz", "joint 2, component 1: frequency", lo=0.0, hi=50.0, lo_open=False
-    )
-    phase_2_1: float = param(0.0, "rad", "joint 2, component 1: phase")
-    amp_2_2: float = param(0.0, "rad", "joint 2, component 2: amplitude", lo=-10.0, hi=10.0)
-    freq_2_2: float = param(
-        0.0, "Hz", "joint 2, component 2: frequency", lo=0.0, hi=50.0, lo_open=False
-    )
-    phase_2_2: float = param(0.0, "rad", "joint 2, component 2: phase")
-    amp_2_3: float = param(0.0, "rad", "joint 2, component 3: amplitude", lo=-10.0, hi=10.0)
-    freq_2_3: float = param(
-        0.0, "Hz", "joint 2, component 3: frequency", lo=0.0, hi=50.0, lo_open=False
-    )
-    phase_2_3: float = param(0.0, "rad", "joint 2, component 3: phase")
-    offset_1: float = param(
-        0.0, "rad", "joint 1: constant offset (reached after the ramp)", lo=-10.0, hi=10.0
-    )
-    offset_2: float = param(
-        0.0, "rad", "joint 2: constant offset (reached after the ramp)", lo=-10.0, hi=10.0
-    )
-    t_ramp: float = param(1.0, "s", "duration of the smooth start (0: none)", **_NONNEG)
 
-    def validate(self) -> TrajectoryParams:
+class _TrajectoryFields:
+    """Methods of every :func:`trajectory_params` class."""
+
+    #: joints of this class (set by :func:`trajectory_params`)
+    n: ClassVar[int] = N_JOINTS
+
+    def validate(self):
         """Raise :class:`ParameterError` naming the first field outside its range."""
         for f in fields(self):
             lo, hi, lo_open, hi_open = f.metadata["range"]
@@ -94,11 +86,11 @@ class TrajectoryParams:
                 )
         return self
 
-    def replace(self, **changes: float) -> TrajectoryParams:
+    def replace(self, **changes: float):
         return replace(self, **changes)
 
     @classmethod
-    def from_values(cls, values: dict[str, Any]) -> TrajectoryParams:
+    def from_values(cls, values: dict[str, Any]):
         """Build from a flat name -> value mapping (FMU parameters), validated."""
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - names)
@@ -106,23 +98,68 @@ class TrajectoryParams:
             raise ParameterError(f"unknown trajectory parameter(s): {', '.join(unknown)}")
         return cls(**{k: float(v) for k, v in values.items()}).validate()
 
-    @staticmethod
-    def field_info() -> list[tuple[str, str, str, float]]:
+    @classmethod
+    def field_info(cls) -> list[tuple[str, str, str, float]]:
         """(name, unit, description, default) of every field, declaration order."""
         return [
             (f.name, f.metadata["unit"], f.metadata["description"], f.default)
-            for f in fields(TrajectoryParams)
+            for f in fields(cls)
         ]
+
+
+@cache
+def trajectory_params(n: int) -> type:
+    """The frozen parameter class of an ``n``-joint reference (``n`` = 1..:data:`MAX_JOINTS`).
+
+    Its fields, in FMU declaration order: joint 1's ``amp_1_k, freq_1_k, phase_1_k``
+    (k = 1..3), ..., joint n's, then ``offset_1 .. offset_n`` and ``t_ramp``; every joint
+    defaults to the paper's 0.5 rad, 0.5 Hz sinusoid. ``trajectory_params(2)`` is
+    :class:`TrajectoryParams`, the 2-DOF TrajectoryGenerator's interface.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_JOINTS:
+        raise ParameterError(f"a reference has 1 to {MAX_JOINTS} joints, not {n!r}")
+    specs = [f for i in range(1, n + 1) for f in _joint_fields(i)]
+    specs += [(f"offset_{i}", float, param(0.0, "rad", f"joint {i}: constant offset (reached "
+                                           "after the ramp)", lo=-10.0, hi=10.0))
+              for i in range(1, n + 1)]
+    specs.append(("t_ramp", float, param(1.0, "s", "duration of the smooth start (0: none)",
+                                         **_NONNEG)))
+    name = "TrajectoryParams" if n == N_JOINTS else f"TrajectoryParams{n}"
+    cls = make_dataclass(name, specs, bases=(_TrajectoryFields,), frozen=True, namespace={
+        "n": n, "__doc__": f"Sum-of-sinusoid reference of {n} joints, {N_COMP} components per "
+        "joint (unused ones: amplitude 0); see :func:`trajectory_params`."})
+    cls.__module__ = __name__
+    return cls
+
+
+#: the 2-DOF reference's parameters (the default TrajectoryGenerator FMU's)
+TrajectoryParams = trajectory_params(N_JOINTS)
+
+
+def joint_count(values: dict[str, Any]) -> int:
+    """The joints that the parameter names in ``values`` need (``amp_3_1`` needs 3), at least
+    :data:`N_JOINTS`; a name beyond :data:`MAX_JOINTS` is left for ``from_values`` to refuse."""
+    n = N_JOINTS
+    for k in values:
+        m = _JOINT_OF.match(k)
+        if m and int(m.group(1)) <= MAX_JOINTS:
+            n = max(n, int(m.group(1)))
+    return n
+
+
+_JOINT_OF = re.compile(r"^(?:amp|freq|phase|offset)_(\d+)(?:_\d+)?$")
 
 
 class SinusoidTrajectory:
     """Evaluates the reference of :class:`TrajectoryParams` (plain floats, no state)."""
 
-    def __init__(self, params: TrajectoryParams | None = None) -> None:
+    def __init__(self, params: Any = None) -> None:
         self.p = (params or TrajectoryParams()).validate()
         p = self.p
+        #: joints of the reference
+        self.n = p.n
         self._comp = []
-        for i in range(1, N_JOINTS + 1):
+        for i in range(1, p.n + 1):
             c = []
             for k in range(1, N_COMP + 1):
                 a = getattr(p, f"amp_{i}_{k}")
@@ -164,12 +201,12 @@ class SinusoidTrajectory:
 
     def __call__(self, t: float) -> list[tuple[float, float, float]]:
         """Every joint's ``(q_d, q_d_dot, q_d_ddot)`` at ``t``."""
-        return [self.joint(i, t) for i in range(1, N_JOINTS + 1)]
+        return [self.joint(i, t) for i in range(1, self.n + 1)]
 
     def sample(self, time: np.ndarray) -> dict[str, np.ndarray]:
         """Arrays ``q_d_i, q_d_dot_i, q_d_ddot_i`` on a time grid."""
         out: dict[str, np.ndarray] = {}
-        for i in range(1, N_JOINTS + 1):
+        for i in range(1, self.n + 1):
             v = np.array([self.joint(i, float(t)) for t in time]).reshape(-1, 3)
             out[f"q_d_{i}"], out[f"q_d_dot_{i}"], out[f"q_d_ddot_{i}"] = v.T
         return out

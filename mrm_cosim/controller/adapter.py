@@ -13,8 +13,14 @@ from typing import Any
 from mrm_cosim.controller.law import JointController
 from mrm_cosim.controller.params import ControllerParams
 from mrm_cosim.params import ParameterError
-from mrm_cosim.ports import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, TRAJECTORY_OUTPUTS, Port
-from mrm_cosim.trajectory import SinusoidTrajectory, TrajectoryParams
+from mrm_cosim.ports import (
+    CONTROLLER_INPUTS,
+    CONTROLLER_OUTPUTS,
+    TRAJECTORY_OUTPUTS,
+    Port,
+    trajectory_outputs,
+)
+from mrm_cosim.trajectory import N_JOINTS, SinusoidTrajectory, joint_count, trajectory_params
 
 
 def _finite(values: dict[str, Any]) -> None:
@@ -71,25 +77,35 @@ class ControllerCore:
 
 
 class TrajectoryCore:
-    """The reference generator with named outputs."""
+    """The reference generator of ``params.n`` joints with named outputs."""
 
-    def __init__(self, params: TrajectoryParams) -> None:
+    def __init__(self, params: Any) -> None:
         self.traj = SinusoidTrajectory(params)
+        n = self.traj.n
+        #: output names per joint, (q_d_i, q_d_dot_i, q_d_ddot_i)
+        self._names = [(f"q_d_{i}", f"q_d_dot_{i}", f"q_d_ddot_{i}") for i in range(1, n + 1)]
 
     @staticmethod
-    def ports() -> list[Port]:
+    def ports(n: int = N_JOINTS) -> list[Port]:
+        """Outputs and parameters of an ``n``-joint reference, in FMU declaration order."""
         params = [
             Port(name, "parameter", unit, desc, "Real", default)
-            for name, unit, desc, default in TrajectoryParams.field_info()
+            for name, unit, desc, default in trajectory_params(n).field_info()
         ]
-        return TRAJECTORY_OUTPUTS + params
+        return (TRAJECTORY_OUTPUTS if n == N_JOINTS else trajectory_outputs(n)) + params
 
     @classmethod
-    def from_values(cls, values: dict[str, Any]) -> TrajectoryCore:
+    def from_values(cls, values: dict[str, Any], n: int | None = None) -> TrajectoryCore:
+        """From FMU parameter values; ``n`` joints (default: as many as the names need, at
+        least 2, :func:`mrm_cosim.trajectory.joint_count`)."""
         _finite(values)
-        return cls(TrajectoryParams.from_values(values))
+        n = joint_count(values) if n is None else n
+        return cls(trajectory_params(n).from_values(values))
 
     def write_outputs(self, io: Any, t: float) -> None:
         j = self.traj.joint
-        io.q_d_1, io.q_d_dot_1, io.q_d_ddot_1 = j(1, t)
-        io.q_d_2, io.q_d_dot_2, io.q_d_ddot_2 = j(2, t)
+        for i, (q, v, a) in enumerate(self._names, 1):
+            x = j(i, t)
+            setattr(io, q, x[0])
+            setattr(io, v, x[1])
+            setattr(io, a, x[2])

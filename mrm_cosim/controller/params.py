@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Any
+from typing import Any, ClassVar
 
 from mrm_cosim.params import ArmParams, ParameterError, param, validate_fields
 
@@ -123,6 +123,11 @@ class ControllerParams:
     f_v: float = param(300.0, "Hz", "first-order low-pass of the differentiated angles", **_POS)
     tau_max: float = param(_ARM.tau_max, "N.m", "output clip (motor torque limit)", **_POS)
 
+    #: the gains :meth:`for_module` derives from the module (none: the reference's for all)
+    MODULE_SCALED: ClassVar[tuple[str, ...]] = (
+        "k_r", "k_i", "m_v", "k_p", "rho_f", "k2", "k2i", "rho_D1", "rho_D2", "eps_D1",
+        "eps_D2", "adapt_max")
+
     def validate(self) -> ControllerParams:
         """Check every field against its range; raise :class:`ParameterError` naming it.
 
@@ -151,6 +156,18 @@ class ControllerParams:
         """A set stable with up to 3 samples of loop delay (Jacobi co-simulation), at the price
         of tracking (no integral, lower gain on r); see ``benchmarks/tracking.py``."""
         vals: dict[str, Any] = dict(k_r=0.02, k_i=0.0, m_v=2e-4)
+        vals.update(changes)
+        return cls(**vals)
+
+    @classmethod
+    def for_module(cls, module: Any, **changes: Any) -> ControllerParams:
+        """The controller of a joint module (an :class:`mrm_cosim.arm.Joint`, or anything with
+        its fields): the nominal model (:data:`NOMINAL_FIELDS`) is the module's; ``changes``
+        override any field."""
+        vals: dict[str, Any] = {n: float(getattr(module, n)) for n in NOMINAL_FIELDS}
+        ref = cls()
+        s = vals["I_m"] * vals["gamma"] / (ref.I_m * ref.gamma)
+        vals.update({n: getattr(ref, n) * s for n in cls.MODULE_SCALED})
         vals.update(changes)
         return cls(**vals)
 
@@ -186,3 +203,12 @@ class ControllerParams:
             )
             for f in fields(ControllerParams)
         ]
+
+
+#: the fields of the controller's nominal joint model that a joint module gives (the
+#: :class:`~mrm_cosim.params.ArmParams` module fields it shares; its own ``eps_w``, the
+#: smoothing of its differentiated, noisy motor speed, is not the plant's ``eps_w``)
+NOMINAL_FIELDS: tuple[str, ...] = tuple(
+    f.name for f in fields(ControllerParams)
+    if f.name != "eps_w" and f.name in {g.name for g in fields(ArmParams)}
+    and f.name not in ("h",))

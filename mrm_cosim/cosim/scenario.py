@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -516,6 +517,49 @@ def _suggest(name: str, options) -> str:
     return f" (did you mean {m[0]!r}?)" if m else ""
 
 
+#: a per-joint port of the plant or the trajectory generator (``tau_cmd_3``, ``q_d_dot_1``)
+_JOINT_PORT = re.compile(r"^[A-Za-z_]+?_(\d+)$")
+#: a name with a joint index (``tau_cmd_3``, ``amp_3_1``)
+_JOINT_INDEXED = re.compile(r"_\d+(?:_\d+)?$")
+#: the per-joint input or output that tells an N-joint project FMU's joint count
+_JOINT_COUNTER = {"MRMPlant": "tau_cmd", "TrajectoryGenerator": "q_d"}
+
+
+def _joint_count_problems(sc: Scenario, infos: dict[str, FmuInfo]) -> dict[str, str]:
+    """``{instance: problem}`` for each plant or trajectory generator whose FMU was built for
+    another joint count than the wiring uses (one clear line instead of one per port)."""
+    out: dict[str, str] = {}
+    for name, info in infos.items():
+        stem = _JOINT_COUNTER.get(info.model_identifier)
+        if stem is None:
+            continue
+        vs = info.variables
+        n = 0
+        while f"{stem}_{n + 1}" in vs:
+            n += 1
+        used: set[int] = set()
+        refs = ([(c.src, c.out) for c in sc.connections] + [(c.dst, c.inp) for c in
+                                                             sc.connections] + list(sc.record))
+        refs += [(name, p) for p in sc.components[name].parameters]
+        for inst, v in refs:
+            m = _JOINT_PORT.match(v) if inst == name else None
+            if m and (v in vs or re.sub(r"_\d+$", "_1", v) in vs):
+                used.add(int(m.group(1)))
+        if not used or max(used) == n:
+            continue
+        if max(used) < n:
+            # fewer joints used than built: only a problem where an input is left open (a
+            # scenario may record only joint 1 of a wired 2-joint plant)
+            fed = {c.inp for c in sc.connections if c.dst == name}
+            fed |= set(sc.components[name].parameters)
+            if all(v.name in fed for v in vs.values() if v.causality == "input"):
+                continue
+        out[name] = (f"components.{name}: {Path(info.path).name} is built for {n} joint"
+                     f"{'s' if n != 1 else ''}, the wiring uses {max(used)}: build it for the "
+                     "scenario's arm, `mrm-cosim build --arm ARM.toml` (docs/arm_file.md)")
+    return out
+
+
 def check_wiring(sc: Scenario, *, missing_ok: bool = False) -> dict[str, FmuInfo]:
     """Check the scenario against the FMUs' model descriptions; returns the FMU info per
     instance. Problems: unknown instance or variable, an unconnected input, two drivers on one
@@ -534,6 +578,9 @@ def check_wiring(sc: Scenario, *, missing_ok: bool = False) -> dict[str, FmuInfo
         except Exception as exc:  # noqa: BLE001 - any unreadable FMU is a user problem
             problems.append(f"component {name}: cannot read FMU {c.fmu}: {exc}")
 
+    miscounted = _joint_count_problems(sc, infos)
+    problems += list(miscounted.values())
+
     def var(inst: str, v: str, what: str) -> Variable | None:
         if inst not in sc.components:
             problems.append(f"{what}: unknown instance {inst!r}{_suggest(inst, sc.components)}")
@@ -541,6 +588,8 @@ def check_wiring(sc: Scenario, *, missing_ok: bool = False) -> dict[str, FmuInfo
         if inst not in infos:
             return None
         vs = infos[inst].variables
+        if v not in vs and inst in miscounted and _JOINT_PORT.match(v):
+            return None  # said once, by the joint count
         if v not in vs:
             problems.append(f"{what}: {inst} ({infos[inst].model_identifier}) has no variable "
                             f"{v!r}{_suggest(v, vs)}")
@@ -571,6 +620,8 @@ def check_wiring(sc: Scenario, *, missing_ok: bool = False) -> dict[str, FmuInfo
             continue
         for p, val in c.parameters.items():
             v = info.variables.get(p)
+            if v is None and name in miscounted and _JOINT_INDEXED.search(p):
+                continue  # said once, by the joint count
             if v is None:
                 problems.append(f"components.{name}.parameters: {info.model_identifier} has no "
                                 f"variable {p!r}{_suggest(p, info.variables)}")
@@ -596,7 +647,8 @@ def check_wiring(sc: Scenario, *, missing_ok: bool = False) -> dict[str, FmuInfo
         if not sc.allow_unconnected:
             for v in info.variables.values():
                 if (v.causality == "input" and (name, v.name) not in drivers
-                        and v.name not in c.parameters):
+                        and v.name not in c.parameters
+                        and not (name in miscounted and _JOINT_PORT.match(v.name))):
                     problems.append(f"input {name}.{v.name} is not connected (connect it or "
                                     f"give it a value under components.{name}.parameters)")
         for pn in ("h_s", "h"):  # the sample period of the project's FMUs

@@ -144,12 +144,13 @@ def build_fmu(script: str, out: Path, native_shim: bool = True,
     return target
 
 
-def build_plant_for_arm(arm_file: str | Path, out: str | Path = "build/fmus",
-                        native_shim: bool = True, fmi_version: int = 2) -> Path:
-    """Build ``MRMPlant.fmu`` for the arm of ``arm_file`` (docs/arm_file.md) into ``out``: the
-    file goes into the FMU's resources as ``arm.toml``, where the adapter reads it. The file is
-    checked first (:func:`mrm_cosim.arm.load_arm` raises ParameterError listing every problem),
-    so nothing is built from a bad one."""
+#: the adapter scripts whose FMU is built for an arm file (it travels in their resources)
+ARM_SCRIPTS: tuple[str, ...] = ("mrm_plant.py", "trajectory_generator.py")
+
+
+def _build_for_arm(script: str, arm_file: str | Path, out: str | Path, native_shim: bool,
+                   fmi_version: int) -> Path:
+    """Build ``script`` with ``arm_file`` in its resources as ``arm.toml`` (checked first)."""
     from mrm_cosim.arm import load_arm
     from mrm_cosim.plant.arm_stepper import ARM_RESOURCE
 
@@ -157,15 +158,35 @@ def build_plant_for_arm(arm_file: str | Path, out: str | Path = "build/fmus",
     with tempfile.TemporaryDirectory() as tmp:
         copy = Path(tmp) / ARM_RESOURCE
         shutil.copyfile(arm_file, copy)
-        return build_fmu("mrm_plant.py", Path(out), native_shim, resources=[copy],
+        return build_fmu(script, Path(out), native_shim, resources=[copy],
                          fmi_version=fmi_version)
+
+
+def build_plant_for_arm(arm_file: str | Path, out: str | Path = "build/fmus",
+                        native_shim: bool = True, fmi_version: int = 2) -> Path:
+    """Build ``MRMPlant.fmu`` for the arm of ``arm_file`` (docs/arm_file.md) into ``out``: the
+    file goes into the FMU's resources as ``arm.toml``, where the adapter reads it. The file is
+    checked first (:func:`mrm_cosim.arm.load_arm` raises ParameterError listing every problem),
+    so nothing is built from a bad one."""
+    return _build_for_arm("mrm_plant.py", arm_file, out, native_shim, fmi_version)
+
+
+def build_trajectory_for_arm(arm_file: str | Path, out: str | Path = "build/fmus",
+                             native_shim: bool = True, fmi_version: int = 2) -> Path:
+    """Build ``TrajectoryGenerator.fmu`` with the joint count of the arm of ``arm_file``
+    (``q_d_i, q_d_dot_i, q_d_ddot_i`` and the fields of
+    :func:`mrm_cosim.trajectory.trajectory_params` for i = 1..N), as
+    :func:`build_plant_for_arm` does for the plant."""
+    return _build_for_arm("trajectory_generator.py", arm_file, out, native_shim, fmi_version)
 
 
 def build_all(out: str | Path = "build/fmus", native_shim: bool = True,
               arm_file: str | Path | None = None, fmi_version: int = 2) -> list[Path]:
     """Build every FMU of :data:`FMU_SCRIPTS` into ``out``; returns their paths. ``native_shim``
     adds the native-host shim (:func:`add_native_shim`) when a C compiler is present (FMI 2
-    only). With ``arm_file`` the plant is that arm's (:func:`build_plant_for_arm`).
+    only). With ``arm_file`` the plant and the trajectory generator are that arm's
+    (:data:`ARM_SCRIPTS`, :func:`build_plant_for_arm`, :func:`build_trajectory_for_arm`); the
+    estimator and the controller are per joint and do not depend on it.
     ``fmi_version=3`` builds FMI 3.0 FMUs with pythonfmu3 (``docs/fmi_versions.md``)."""
     _check_version(fmi_version)
     out = Path(out)
@@ -173,7 +194,7 @@ def build_all(out: str | Path = "build/fmus", native_shim: bool = True,
         from mrm_cosim.arm import load_arm
 
         load_arm(arm_file)  # refused before anything is built
-    return [build_plant_for_arm(arm_file, out, native_shim, fmi_version)
-            if arm_file is not None and script == "mrm_plant.py"
+    return [_build_for_arm(script, arm_file, out, native_shim, fmi_version)
+            if arm_file is not None and script in ARM_SCRIPTS
             else build_fmu(script, out, native_shim, fmi_version=fmi_version)
             for script in FMU_SCRIPTS]

@@ -141,9 +141,10 @@ def _param_fields(model: str) -> dict[str, Any]:
 
         return {f.name: f for f in fields(ControllerParams)}
     if model == "TrajectoryGenerator":
-        from mrm_cosim.trajectory import TrajectoryParams
+        from mrm_cosim.trajectory import MAX_JOINTS, trajectory_params
 
-        return {f.name: f for f in fields(TrajectoryParams)}
+        # the fields of the largest reference: those of every joint count (same ranges)
+        return {f.name: f for f in fields(trajectory_params(MAX_JOINTS))}
     return {}
 
 
