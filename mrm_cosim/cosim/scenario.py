@@ -520,15 +520,17 @@ def _suggest(name: str, options) -> str:
 #: a per-joint port of the plant or the trajectory generator (``tau_cmd_3``, ``q_d_dot_1``)
 _JOINT_PORT = re.compile(r"^[A-Za-z_]+?_(\d+)$")
 #: a name with a joint index (``tau_cmd_3``, ``amp_3_1``)
-_JOINT_INDEXED = re.compile(r"_\d+(?:_\d+)?$")
+_JOINT_INDEXED = re.compile(r"_(\d+)(?:_\d+)?$")
 #: the per-joint input or output that tells an N-joint project FMU's joint count
 _JOINT_COUNTER = {"MRMPlant": "tau_cmd", "TrajectoryGenerator": "q_d"}
 
 
-def _joint_count_problems(sc: Scenario, infos: dict[str, FmuInfo]) -> dict[str, str]:
-    """``{instance: problem}`` for each plant or trajectory generator whose FMU was built for
-    another joint count than the wiring uses (one clear line instead of one per port)."""
-    out: dict[str, str] = {}
+def _joint_count_problems(sc: Scenario, infos: dict[str, FmuInfo]
+                          ) -> dict[str, tuple[str, int, int]]:
+    """``{instance: (problem, joints built, joints wired)}`` for each plant or trajectory
+    generator whose FMU was built for another joint count than its connections and parameter
+    values use (one clear line instead of one per port)."""
+    out: dict[str, tuple[str, int, int]] = {}
     for name, info in infos.items():
         stem = _JOINT_COUNTER.get(info.model_identifier)
         if stem is None:
@@ -538,8 +540,8 @@ def _joint_count_problems(sc: Scenario, infos: dict[str, FmuInfo]) -> dict[str, 
         while f"{stem}_{n + 1}" in vs:
             n += 1
         used: set[int] = set()
-        refs = ([(c.src, c.out) for c in sc.connections] + [(c.dst, c.inp) for c in
-                                                             sc.connections] + list(sc.record))
+        refs = [(c.src, c.out) for c in sc.connections] + [(c.dst, c.inp)
+                                                            for c in sc.connections]
         refs += [(name, p) for p in sc.components[name].parameters]
         for inst, v in refs:
             m = _JOINT_PORT.match(v) if inst == name else None
@@ -556,7 +558,8 @@ def _joint_count_problems(sc: Scenario, infos: dict[str, FmuInfo]) -> dict[str, 
                 continue
         out[name] = (f"components.{name}: {Path(info.path).name} is built for {n} joint"
                      f"{'s' if n != 1 else ''}, the wiring uses {max(used)}: build it for the "
-                     "scenario's arm, `mrm-cosim build --arm ARM.toml` (docs/arm_file.md)")
+                     "scenario's arm, `mrm-cosim build --arm ARM.toml` (docs/arm_file.md)",
+                     n, max(used))
     return out
 
 
@@ -579,7 +582,13 @@ def check_wiring(sc: Scenario, *, missing_ok: bool = False) -> dict[str, FmuInfo
             problems.append(f"component {name}: cannot read FMU {c.fmu}: {exc}")
 
     miscounted = _joint_count_problems(sc, infos)
-    problems += list(miscounted.values())
+    problems += [m[0] for m in miscounted.values()]
+
+    def beyond(inst: str, v: str, k: int) -> bool:
+        """Whether ``v`` is a per-joint name of a miscounted instance beyond its joint
+        ``miscounted[inst][k]`` (already said once, by the joint count)."""
+        m = _JOINT_INDEXED.search(v) if inst in miscounted else None
+        return bool(m) and int(m.group(1)) > miscounted[inst][k]
 
     def var(inst: str, v: str, what: str) -> Variable | None:
         if inst not in sc.components:
@@ -588,8 +597,8 @@ def check_wiring(sc: Scenario, *, missing_ok: bool = False) -> dict[str, FmuInfo
         if inst not in infos:
             return None
         vs = infos[inst].variables
-        if v not in vs and inst in miscounted and _JOINT_PORT.match(v):
-            return None  # said once, by the joint count
+        if v not in vs and beyond(inst, v, 1):
+            return None
         if v not in vs:
             problems.append(f"{what}: {inst} ({infos[inst].model_identifier}) has no variable "
                             f"{v!r}{_suggest(v, vs)}")
@@ -620,8 +629,8 @@ def check_wiring(sc: Scenario, *, missing_ok: bool = False) -> dict[str, FmuInfo
             continue
         for p, val in c.parameters.items():
             v = info.variables.get(p)
-            if v is None and name in miscounted and _JOINT_INDEXED.search(p):
-                continue  # said once, by the joint count
+            if v is None and beyond(name, p, 1):
+                continue
             if v is None:
                 problems.append(f"components.{name}.parameters: {info.model_identifier} has no "
                                 f"variable {p!r}{_suggest(p, info.variables)}")
@@ -648,7 +657,7 @@ def check_wiring(sc: Scenario, *, missing_ok: bool = False) -> dict[str, FmuInfo
             for v in info.variables.values():
                 if (v.causality == "input" and (name, v.name) not in drivers
                         and v.name not in c.parameters
-                        and not (name in miscounted and _JOINT_PORT.match(v.name))):
+                        and not beyond(name, v.name, 2)):
                     problems.append(f"input {name}.{v.name} is not connected (connect it or "
                                     f"give it a value under components.{name}.parameters)")
         for pn in ("h_s", "h"):  # the sample period of the project's FMUs
