@@ -78,7 +78,7 @@ def cmd_build(args: argparse.Namespace) -> int:
 def cmd_scenario(args: argparse.Namespace) -> int:
     """Write the paper's closed loop for an arm file as a scenario (mrm_cosim.cosim.generate)."""
     from mrm_cosim.arm import load_arm
-    from mrm_cosim.cosim.generate import check_fmus, write_scenario
+    from mrm_cosim.cosim.generate import check_fmus, sizing_notes, write_scenario
     from mrm_cosim.params import ParameterError
 
     try:
@@ -98,6 +98,8 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     except ParameterError as exc:
         raise UserError(str(exc)) from None
     print(f"{p}: the closed loop of the {arm.n}-joint arm {args.arm}")
+    for note in sizing_notes(arm):
+        print(f"note: {note}", file=sys.stderr)
     if not (Path(args.fmu_dir) / "MRMPlant.fmu").is_file():
         print(f"note: build its FMUs first: mrm-cosim build --arm {args.arm} --out "
               f"{args.fmu_dir}", file=sys.stderr)
@@ -604,7 +606,8 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--step", type=float, default=None,
                     help="communication step (s, default the arm's h_s)")
     sc.add_argument("--algorithm", choices=["jacobi", "gauss-seidel"], default=None,
-                    help="stepping order (default jacobi, the paper scenario's)")
+                    help="stepping order (default gauss-seidel: no co-simulation loop delay; "
+                         "jacobi is scenarios/paper_2dof.toml's)")
     sc.add_argument("--amplitude", type=float, default=None,
                     help="every joint's reference sinusoid, rad (default 0.5, the paper's)")
     sc.add_argument("--frequency", type=float, default=None,

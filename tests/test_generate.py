@@ -63,7 +63,7 @@ def _effective(sc, name: str) -> dict[str, float]:
 
 def test_reference_arm_gives_the_paper_scenario(fmus2, fmu_dir, tmp_path):
     gen = load_scenario(write_scenario(ARMS / "reference_2dof.toml", tmp_path / "gen.toml",
-                                       fmu_dir=fmus2))
+                                       fmu_dir=fmus2, algorithm="jacobi"))
     paper = load_scenario(PAPER, fmu_dir=fmu_dir)
     assert sorted(gen.components) == sorted(paper.components)
     for name in paper.components:
@@ -84,7 +84,7 @@ def test_reference_arm_gives_the_paper_scenario(fmus2, fmu_dir, tmp_path):
 
 def test_reference_arm_scenario_runs_as_the_paper_one(fmus2, fmu_dir, tmp_path):
     gen = load_scenario(write_scenario(ARMS / "reference_2dof.toml", tmp_path / "gen.toml",
-                                       fmu_dir=fmus2, stop_time=0.3))
+                                       fmu_dir=fmus2, stop_time=0.3, algorithm="jacobi"))
     paper = load_scenario(PAPER, fmu_dir=fmu_dir)
     a = Master(gen).run()
     b = Master(paper, stop_time=0.3).run()
@@ -225,3 +225,16 @@ def test_cli_refusals_one_line_nothing_written(case, fmu_dir, tmp_path, capsys):
     if case != "input":
         assert not out.exists()
     assert not list(tmp_path.glob("*.part"))
+
+
+def test_sizing_notes_name_an_undersized_module():
+    from mrm_cosim.arm import load_arm
+    from mrm_cosim.cosim.generate import load_ratios, sizing_notes
+
+    ref = load_ratios(load_arm(ARMS / "reference_2dof.toml"))
+    # the reference shoulder moves 0.183 kg.m2 of links over a 0.04 kg.m2 rotor (docs/model.md)
+    assert ref[0] == pytest.approx(4.57, abs=0.01) and ref[1] < ref[0]
+    assert sizing_notes(load_arm(ARMS / "reference_2dof.toml")) == []
+    assert sizing_notes(load_arm(ARMS / "example_6joint.toml")) == []
+    notes = sizing_notes(load_arm(ARMS / "example_3joint.toml"))
+    assert len(notes) == 1 and notes[0].startswith("joint 1: moves 9.6 times")

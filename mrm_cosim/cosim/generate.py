@@ -32,8 +32,16 @@ What is derived, and from where (nothing here retypes a port or a parameter):
 * **Trajectory.** The paper's 0.5 rad, 0.5 Hz sinusoid on every joint after a 1 s smooth start
   (:mod:`mrm_cosim.trajectory`), the same for every joint count.
 
-For the reference arm file the result is ``scenarios/paper_2dof.toml`` (the same components,
-effective parameter values and connections; ``tests/test_generate.py``).
+* **Stepping order.** Gauss-Seidel by default, in the order derived from the wiring
+  (estimators, controllers, plant, trajectory): the controller computes the command from the
+  sensors of the same sample and the plant holds it over the next, as the paper's loop does.
+  Jacobi (``scenarios/paper_2dof.toml``'s) adds a co-simulation delay, one sample on the
+  encoders and two on ``tau_hat``: the reference arm's loop tolerates it, the 6-joint example's
+  does not (``benchmarks/arm_closed_loop.py``).
+
+For the reference arm file, with ``algorithm="jacobi"``, the result is
+``scenarios/paper_2dof.toml`` (the same components, effective parameter values, connections
+and experiment; ``tests/test_generate.py``).
 """
 
 from __future__ import annotations
@@ -153,7 +161,7 @@ def _plain(x: Any) -> float | int:
 
 
 def closed_loop(arm: Arm, *, name: str = "closed_loop", stop_time: float = 80.0,
-                step: float | None = None, algorithm: str = "jacobi",
+                step: float | None = None, algorithm: str = "gauss-seidel",
                 amplitude: float = PAPER_AMPLITUDE, frequency: float = PAPER_FREQUENCY,
                 modules: list[str] | None = None, source: str = "") -> ClosedLoop:
     """The paper's closed loop for ``arm`` (see the module doc).
@@ -166,7 +174,7 @@ def closed_loop(arm: Arm, *, name: str = "closed_loop", stop_time: float = 80.0,
         The scenario's name; the arm file it came from (for the description).
     stop_time, step, algorithm
         Experiment: stop time (s), communication step (default the arm's ``h_s``, the control
-        sample), ``"jacobi"`` or ``"gauss-seidel"``.
+        sample), ``"gauss-seidel"`` (default) or ``"jacobi"`` (the module doc, "Stepping order").
     amplitude, frequency
         The sinusoid of every joint's reference (rad, Hz); default the paper's.
     modules
@@ -226,6 +234,38 @@ def closed_loop(arm: Arm, *, name: str = "closed_loop", stop_time: float = 80.0,
                       step=h, algorithm=algorithm)
 
 
+# ------------------------------------------------------------------ sizing
+
+
+def load_ratios(arm: Arm) -> list[float]:
+    """Per joint, the link inertia it moves with the arm stretched (the largest ``M_ii(q)``,
+    at ``q = 0``, :func:`mrm_cosim.plant.chain.mass_and_bias`) over its rotor's inertia on the
+    link side, ``I_m gamma^2``."""
+    import numpy as np
+
+    from mrm_cosim.plant import chain
+
+    m, _ = chain.mass_and_bias(np.zeros(4 * arm.n), chain.pack(arm))
+    return [float(m[i, i]) / (j.I_m * j.motor_inertia_scale * j.gamma**2)
+            for i, j in enumerate(arm.joints)]
+
+
+#: how far beyond the reference shoulder's load ratio a joint may go before a warning
+LOAD_RATIO_MARGIN = 1.1
+
+
+def sizing_notes(arm: Arm) -> list[str]:
+    """Warnings for the joints whose module is small for its load: a load ratio
+    (:func:`load_ratios`) beyond the reference arm's largest (its shoulder's, 4.6) times
+    :data:`LOAD_RATIO_MARGIN`. The controller's gains scale with the rotor
+    (:meth:`ControllerParams.for_module`), which keeps the reference design's stability margin
+    only up to that ratio (docs/arm_file.md, "Sizing the modules for the closed loop")."""
+    ref = max(load_ratios(Arm.from_params()))
+    return [f"joint {i}: moves {r:.1f} times its rotor's inertia (the reference shoulder: "
+            f"{ref:.1f}); its loop may be unstable: give it a larger module (I_m gamma^2)"
+            for i, r in enumerate(load_ratios(arm), 1) if r > LOAD_RATIO_MARGIN * ref]
+
+
 # ------------------------------------------------------------------ writing
 
 
@@ -278,7 +318,10 @@ def render(loop: ClosedLoop, fmu_paths: dict[str, str], header: list[str]) -> st
               f"stop_time = {_value(loop.stop_time)}",
               f"step = {_value(loop.step)}              # communication step = the control "
               "sample (s)",
-              f"algorithm = {_value(loop.algorithm)}",
+              f"algorithm = {_value(loop.algorithm)}"
+              + ("     # no loop delay; order derived from the wiring"
+                 if loop.algorithm == "gauss-seidel" else "           # a loop delay of one "
+                 "sample (encoders), two (tau_hat)"),
               ""]
     for part in loop.parts:
         info = _field_info(part.model, loop.n)
@@ -337,7 +380,7 @@ def _module_names(arm_file: Path) -> list[str]:
 
 def scenario_text(arm_file: str | Path, scenario_path: str | Path, *,
                   fmu_dir: str | Path = "build/fmus", stop_time: float = 80.0,
-                  step: float | None = None, algorithm: str = "jacobi",
+                  step: float | None = None, algorithm: str = "gauss-seidel",
                   amplitude: float = PAPER_AMPLITUDE, frequency: float = PAPER_FREQUENCY,
                   name: str | None = None) -> str:
     """The text of the closed-loop scenario of ``arm_file``, to be written at
@@ -383,6 +426,9 @@ def scenario_text(arm_file: str | Path, scenario_path: str | Path, *,
         f"  mrm-cosim build --arm {arm_file} --out {fmu_dir}",
         f"  mrm-cosim run {scenario_path}",
     ]
+    notes = sizing_notes(arm)
+    if notes:
+        header += ["", "Sizing (docs/arm_file.md):"] + [f"  {n}" for n in notes]
     text = render(loop, paths, header)
     tomllib.loads(text)  # what is written must read back (a bug here, not the user's)
     return text
