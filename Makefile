@@ -38,6 +38,7 @@ bench: setup  ## speed and accuracy figures (not part of the tests; about an hou
 	$(PY) benchmarks/tracking.py
 	$(PY) benchmarks/paper_experiment.py --out out/bench_figures
 	$(PY) benchmarks/cosim_speed.py
+	$(PY) benchmarks/arm_closed_loop.py
 	$(PY) benchmarks/diagnosis_table.py --improve
 	$(PY) benchmarks/diagnosis_alien.py
 

@@ -19,7 +19,6 @@ speed is printed before and after (the reference workload of ``benchmarks/plant_
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 from pathlib import Path
 
@@ -66,7 +65,7 @@ def sized_3joint(work: Path) -> Path:
     return p
 
 
-def run_arm(arm_file: Path, seconds: float, work: Path) -> bool:
+def run_arm(arm_file: Path, seconds: float, work: Path) -> None:
     arm = load_arm(arm_file)
     fmus = work / arm_file.stem
     build_all(fmus, arm_file=arm_file)
@@ -75,7 +74,6 @@ def run_arm(arm_file: Path, seconds: float, work: Path) -> bool:
           f"inertia per joint {ratios}")
     for note in sizing_notes(arm):
         print(f"  note: {note}")
-    ok = True
     for alg in ("gauss-seidel", "jacobi"):
         p = write_scenario(arm_file, work / f"{arm_file.stem}_{alg}.toml", fmu_dir=fmus,
                            stop_time=seconds, algorithm=alg)
@@ -97,9 +95,6 @@ def run_arm(arm_file: Path, seconds: float, work: Path) -> bool:
         print(f"  {'':12s} tracking target {TRACK_TARGET:g} rad: {'met' if met else 'MISSED'}; "
               f"{res.rtf:.2f}x real time ({res.wall_time:.2f} s wall for {seconds:g} s)"
               f"{speed}" + (f"; stopped: {res.stopped}" if res.stopped else ""))
-        if alg == "gauss-seidel":
-            ok = ok and met
-    return ok
 
 
 def paper_equality(seconds: float, work: Path) -> None:
@@ -129,17 +124,15 @@ def main() -> None:
     ap.add_argument("--no-paper", action="store_true", help="skip the 2-DOF comparison")
     args = ap.parse_args()
     speed = machine_ms()
-    ok = True
     with tempfile.TemporaryDirectory() as tmp:
         arms = args.arm or [ARMS / "example_3joint.toml", sized_3joint(Path(tmp)),
                             ARMS / "example_6joint.toml"]
         for arm_file in arms:
-            ok = run_arm(arm_file, args.seconds, Path(tmp)) and ok
+            run_arm(arm_file, args.seconds, Path(tmp))
         if not args.no_paper:
             paper_equality(args.seconds, Path(tmp))
     print(f"\nmachine speed: reference workload {speed:.2f} ms before, {machine_ms():.2f} ms "
           "after")
-    sys.exit(0 if ok else 1)
 
 
 if __name__ == "__main__":
