@@ -238,3 +238,18 @@ def test_sizing_notes_name_an_undersized_module():
     assert sizing_notes(load_arm(ARMS / "example_6joint.toml")) == []
     notes = sizing_notes(load_arm(ARMS / "example_3joint.toml"))
     assert len(notes) == 1 and notes[0].startswith("joint 1: moves 9.6 times")
+
+
+def test_cli_refuses_a_plant_built_for_another_arm(fmus3, fmu_dir, tmp_path, capsys):
+    arm = tmp_path / "arm.toml"
+    arm.write_text((ARMS / "example_3joint.toml").read_text().replace("m = 0.05", "m = 0.5"))
+    assert _cli("--arm", str(arm), "--fmu-dir", str(fmus3), "-o", str(tmp_path / "s.toml")) == 2
+    assert "MRMPlant.fmu was built for another arm file" in capsys.readouterr().err
+    two = tmp_path / "two.toml"
+    two.write_text((ARMS / "reference_2dof.toml").read_text().replace("m = 0.5\n", "m = 0.7\n"))
+    assert _cli("--arm", str(two), "--fmu-dir", str(fmu_dir), "-o", str(tmp_path / "s.toml")) == 2
+    assert "was built for the 2-DOF reference arm" in capsys.readouterr().err
+    assert not (tmp_path / "s.toml").exists()
+    # the reference arm file and the 2-DOF plant built without it are the same arm
+    assert _cli("--arm", str(ARMS / "reference_2dof.toml"), "--fmu-dir", str(fmu_dir), "-o",
+                str(tmp_path / "s.toml")) == 0

@@ -355,20 +355,44 @@ def _fmu_joints(path: Path, model: str) -> int | None:
     return n
 
 
+def _built_arm(path: Path) -> Arm | None:
+    """The arm a built MRMPlant FMU carries (its ``resources/arm.toml``), or None for the 2-DOF
+    reference plant built without an arm file."""
+    import zipfile
+
+    from mrm_cosim.arm import arm_from_dict
+    from mrm_cosim.plant.arm_stepper import ARM_RESOURCE
+
+    with zipfile.ZipFile(path) as z:
+        name = f"resources/{ARM_RESOURCE}"
+        if name not in z.namelist():
+            return None
+        return arm_from_dict(tomllib.loads(z.read(name).decode("utf-8")), f"{path}:{name}")
+
+
 def check_fmus(arm: Arm, fmu_dir: Path, arm_file: str | Path) -> list[str]:
     """Problems of the built FMUs in ``fmu_dir`` for ``arm``: a plant or trajectory FMU built
-    for another joint count. Missing FMUs are no problem (they may be built later)."""
+    for another joint count, or a plant built for another arm (its defaults would silently
+    be another arm's). Missing FMUs are no problem (they may be built later)."""
     out = []
+    rebuild = f"build it for the arm with `mrm-cosim build --arm {arm_file} --out {fmu_dir}`"
     for model in ("MRMPlant", "TrajectoryGenerator"):
         p = fmu_dir / f"{model}.fmu"
         try:
             n = _fmu_joints(p, model)
+            built = _built_arm(p) if n is not None and model == "MRMPlant" else None
         except Exception as exc:  # noqa: BLE001 - an unreadable FMU is the user's problem
             out.append(f"--fmu-dir {fmu_dir}: cannot read {p.name}: {exc}")
             continue
-        if n is not None and n != arm.n:
-            out.append(f"--fmu-dir {fmu_dir}: {p.name} has {n} joints, the arm {arm.n}: build "
-                       f"it for the arm with `mrm-cosim build --arm {arm_file} --out {fmu_dir}`")
+        if n is None:
+            continue
+        if n != arm.n:
+            out.append(f"--fmu-dir {fmu_dir}: {p.name} has {n} joints, the arm {arm.n}: "
+                       f"{rebuild}")
+        elif model == "MRMPlant" and (built or Arm.from_params()) != arm:
+            what = "another arm file" if built else "the 2-DOF reference arm"
+            out.append(f"--fmu-dir {fmu_dir}: {p.name} was built for {what}, not {arm_file}: "
+                       f"{rebuild}")
     return out
 
 
