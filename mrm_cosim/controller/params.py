@@ -123,7 +123,7 @@ class ControllerParams:
     f_v: float = param(300.0, "Hz", "first-order low-pass of the differentiated angles", **_POS)
     tau_max: float = param(_ARM.tau_max, "N.m", "output clip (motor torque limit)", **_POS)
 
-    #: the gains :meth:`for_module` derives from the module (none: the reference's for all)
+    #: the torque gains (and torque bounds) that :meth:`for_module` scales with the module
     MODULE_SCALED: ClassVar[tuple[str, ...]] = (
         "k_r", "k_i", "m_v", "k_p", "rho_f", "k2", "k2i", "rho_D1", "rho_D2", "eps_D1",
         "eps_D2", "adapt_max")
@@ -162,8 +162,16 @@ class ControllerParams:
     @classmethod
     def for_module(cls, module: Any, **changes: Any) -> ControllerParams:
         """The controller of a joint module (an :class:`mrm_cosim.arm.Joint`, or anything with
-        its fields): the nominal model (:data:`NOMINAL_FIELDS`) is the module's; ``changes``
-        override any field."""
+        its fields); ``changes`` override any field.
+
+        The nominal model (:data:`NOMINAL_FIELDS`) is the module's. The gains and torque bounds
+        of :data:`MODULE_SCALED`, tuned for the reference module, are multiplied by the
+        module's rotor inertia in joint units over the reference's, ``I_m gamma / (I_m gamma)
+        _ref``: seen from the link they act as ``gamma K`` on a rotor of ``I_m gamma^2``, so a
+        module whose load, stiffness and friction scale with its rotor has the reference's
+        loop (docs/arm_file.md, "Sizing the modules for the closed loop"). The reference module
+        keeps the defaults exactly.
+        """
         vals: dict[str, Any] = {n: float(getattr(module, n)) for n in NOMINAL_FIELDS}
         ref = cls()
         s = vals["I_m"] * vals["gamma"] / (ref.I_m * ref.gamma)
@@ -210,5 +218,4 @@ class ControllerParams:
 #: smoothing of its differentiated, noisy motor speed, is not the plant's ``eps_w``)
 NOMINAL_FIELDS: tuple[str, ...] = tuple(
     f.name for f in fields(ControllerParams)
-    if f.name != "eps_w" and f.name in {g.name for g in fields(ArmParams)}
-    and f.name not in ("h",))
+    if f.name != "eps_w" and f.name in {g.name for g in fields(ArmParams)})
