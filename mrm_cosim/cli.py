@@ -588,7 +588,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default="build/fmus", help="folder for the FMUs (default build/fmus)")
     b.add_argument("--arm", default=None, metavar="ARM.toml",
                    help="arm file (docs/arm_file.md): the plant FMU is that N-joint arm, its "
-                   "defaults the file's (default: the 2-DOF reference arm of docs/model.md)")
+                   "defaults the file's, and the trajectory generator has N joints (default: "
+                   "the 2-DOF reference arm of docs/model.md)")
     b.add_argument("--fmi", type=int, choices=(2, 3), default=2,
                    help="FMI version of the FMUs: 2 (default, pythonfmu) or 3 (pythonfmu3, "
                         "docs/fmi_versions.md)")
