@@ -18,7 +18,7 @@ from mrm_cosim.estimator import (
     lowpass_design,
     tau_meas,
 )
-from mrm_cosim.estimator.core import lowpass_init, lowpass_step, rarkf_update
+from mrm_cosim.estimator.core import lag_stat, lowpass_init, lowpass_step, rarkf_update
 from mrm_cosim.params import ParameterError
 from mrm_cosim.plant.compliance import phi
 
@@ -149,7 +149,7 @@ def _accuracy(data, j: int) -> tuple[float, float, float, float]:
 def test_accuracy_ordering_on_the_reference_data(ref):
     # the targets with the default parameters (chosen on other, synthetic runs:
     # benchmarks/estimator_crossval.py); the best low-pass reaches its first-order limit
-    # (zeta >> 1) here, 0.121 / 0.0755 Nm; measured ratios rarkf 0.865 / 0.869, method 5
+    # (zeta >> 1) here, 0.121 / 0.0755 Nm; measured ratios rarkf 0.837 / 0.939, method 5
     # 0.153 / 0.221 (params.py docstring)
     for j in (1, 2):
         e_kf, e_rk, e_m5, best = _accuracy(ref, j)
@@ -160,7 +160,7 @@ def test_accuracy_ordering_on_the_reference_data(ref):
 
 def test_accuracy_ordering_in_the_paper_closed_loop():
     # the same targets on the paper's closed-loop scenario (RARKF with the defaults in the loop),
-    # 20 s; measured ratios rarkf 0.866 / 0.786, method 5 0.292 / 0.270
+    # 20 s; measured ratios rarkf 0.913 / 0.736, method 5 0.293 / 0.264
     from mrm_cosim.monolithic import run_closed_loop
 
     res = run_closed_loop(20.0)
@@ -284,6 +284,30 @@ def test_adaptation_lowers_the_bandwidth_on_noise_and_raises_it_on_a_fast_torque
             est.step(float(theta[k]), float(qm[k]), 0.0)
         out[name] = math.exp(est.log_omega) / (2 * math.pi)
     assert out["still"] < 0.5 * P.f_init < 2.0 * P.f_init < out["fast"], out
+
+
+@pytest.mark.parametrize("f_r", [5.0, 40.0])
+def test_lag_statistic_keeps_what_its_formula_says_of_white_noise_and_ripple(f_r):
+    # docs/model.md 6.1: the innovation averaged over T_lag keeps S a / (2 - a) of a white
+    # noise of variance S and V_r / (1 + (omega_r T_lag)^2) of a ripple of variance V_r at
+    # omega_r; with no lag, lag_stat's mean is that share of its normaliser E
+    rng = np.random.default_rng(12)
+    h, T, S, V_r, n = P.h_s, P.T_lag, 4e-4, 2e-2, 400_000
+    a = h / T
+    w_r = 2 * math.pi * f_r
+    t = np.arange(n) * h
+    e = rng.normal(0.0, math.sqrt(S), n) + math.sqrt(2 * V_r) * np.sin(w_r * t + 0.3)
+    eb, acc = 0.0, 0.0
+    omega = 2 * math.pi * 3.0
+    for k in range(n):
+        eb += a * (e[k] - eb)
+        if k > 10 * T / h:
+            acc += lag_stat(eb, a, S, V_r, 0.0, omega, w_r, T, h)
+    kept = S * a / (2 - a) + V_r / (1 + (w_r * T) ** 2)
+    passed = V_r * omega**2 / (omega**2 + w_r**2)
+    expect = kept / (kept + passed)
+    got = acc / (n - int(10 * T / h) - 1)
+    assert abs(got - expect) <= 0.1 * expect, (got, expect)
 
 
 # --- parameters -------------------------------------------------------------------------------

@@ -22,7 +22,7 @@ coupling-velocity compensators (47)-(48) multiply ``z_mi' (z_k x z_j) = 0`` for 
 are left out. Three terms are additions to (41) (all 0 gives the paper's law): ``k_r`` and
 ``k_i``, a PI on ``r`` for every joint in the form of (45) (joint 1 has no lower joints, so
 without them only ``k_p |Y|^2`` and the inertia term would act on ``r``; the integral removes
-the lag of the 3 Hz torque feedback at the trajectory's frequency), and ``m_v``, a virtual rotor
+the lag of the 4 Hz torque feedback at the trajectory's frequency), and ``m_v``, a virtual rotor
 inertia on the measured motor acceleration ``w_dot``: under a loop delay ``T`` an impedance
 ``m_v s e^(-sT)`` has the positive real part ``m_v omega sin(omega T)``, so it damps joint 2's
 60-95 Hz link mode, which the delayed velocity feedback ``(2 I_m gamma lam + k_r) e^(-sT)``

@@ -117,8 +117,12 @@ class ControllerParams:
     eps_D2: float = param(0.002, "N.m", "boundary layer of u_jv2 (on k2 r)", **_POS)
     adapt_max: float = param(0.02, "N.m", "clamp of every adaptive (integral) torque", **_NONNEG)
     # --- signal conditioning ---
+    # f_tau_lp: the fed-back torque's lag at the trajectory's frequency costs tracking (it enters
+    # tau_lp / gamma and the torsion correction phi(tau_lp)); its noise and the loop's margin
+    # limit it. 4 Hz with the data-sheet RARKF (issue 12), paper run 80 s: link RMS
+    # 1.07e-4 / 7.45e-5 rad (3 Hz: 1.32e-4 / 7.58e-5 in 20 s); 6 Hz is a limit cycle
     f_tau_lp: float = param(
-        3.0, "Hz", "first-order low-pass of the fed-back torque tau_hat", **_POS
+        4.0, "Hz", "first-order low-pass of the fed-back torque tau_hat", **_POS
     )
     f_v: float = param(300.0, "Hz", "first-order low-pass of the differentiated angles", **_POS)
     tau_max: float = param(_ARM.tau_max, "N.m", "output clip (motor torque limit)", **_POS)

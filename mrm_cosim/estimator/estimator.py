@@ -6,8 +6,9 @@ runs one sample; :func:`estimate` runs a whole record. Methods (``EstimatorParam
 0. unfiltered: ``tau_hat = tau_meas`` of eq. (13);
 1. second-order low-pass ``omega^2 / (s^2 + 2 zeta omega s + omega^2)``, ZOH-discretized;
 2. Kalman filter, random walk ``x = tau_f``: measurement variance ``V_k`` from the sensor
-   specifications at the current torque, process variance ``W_k`` adapted on line
-   (docs/model.md section 6.1);
+   specifications at the current torque, process variance ``W_k`` adapted on line so that
+   the filter's squared lag balances the noise it passes, with the ripple (at twice the motor
+   speed) told apart from lag by averaging the innovation (docs/model.md section 6.1);
 3. AREKF: the RARKF with ``beta = beta_min`` (its ref. [10]);
 4. RARKF as docs/model.md section 6 (``beta_k`` from the current, eq. (31)) on that Kalman
    filter: with ``robust = 0`` methods 3 and 4 are method 2 exactly;
@@ -34,6 +35,7 @@ import numpy as np
 from mrm_cosim.estimator.core import (
     adapt_log_omega,
     kf_predict,
+    lag_stat,
     lowpass_design,
     lowpass_init,
     rarkf_update,
@@ -62,6 +64,8 @@ class TorqueEstimator:
         innovation variance.
     log_omega : float
         Adapted bandwidth ``ln(omega / (rad/s))`` of the torque random walk (methods 2-5).
+    e_bar : float
+        The innovation averaged over ``T_lag`` (methods 2-4, :func:`~.core.lag_stat`).
     V : float
         Measurement variance of the last sample (N.m^2), from the sensor specifications.
     z1, z2 : float
@@ -87,6 +91,12 @@ class TorqueEstimator:
         self._vt = torsion_noise_var(
             float(p.N_m), float(p.N_l), self._g, float(p.A_ke), ripple=self.method != 5
         )
+        # its quantization part (white); the rest is the ripple, a narrow-band noise at twice
+        # the motor angle, which the lag statistic of methods 2-4 treats as such
+        self._vq = torsion_noise_var(float(p.N_m), float(p.N_l), self._g, 0.0, ripple=False)
+        self._lag = self.method != 5
+        self._T_lag = float(p.T_lag)
+        self._a_lag = min(self._h / self._T_lag, 1.0)
         self._rho = float(p.rho)
         self._beta_min = float(p.beta_min)
         # eq. (31) on the current: sigma (1/A) = sigma_tau (1/N.m) times the link-side torque
@@ -122,6 +132,8 @@ class TorqueEstimator:
         self.P = 0.0
         self.V = 0.0
         self.sbar = 0.0
+        self.e_bar = 0.0
+        self._th = 0.0  # previous motor encoder (ripple frequency)
         self.log_omega = self._lw0
         self.z1 = 0.0
         self.z2 = 0.0
@@ -187,13 +199,25 @@ class TorqueEstimator:
             V = self._vt / (comp * comp)
             self.V = V
             if first:
-                self.x, self.P, self.sbar = y, V, 0.0
+                self.x, self.P, self.sbar, self.e_bar = y, V, 0.0, 0.0
             else:
-                xp, Pp = kf_predict(self.x, self.P, rw_process_var(self.log_omega, V, self._h))
+                h = self._h
+                xp, Pp = kf_predict(self.x, self.P, rw_process_var(self.log_omega, V, h))
                 e = y - xp
+                if self._lag:
+                    # methods 2-4: balance lag and passed noise (lag_stat, docs/model.md 6.1)
+                    Vq = self._vq / (comp * comp)
+                    self.e_bar += self._a_lag * (e - self.e_bar)
+                    z = lag_stat(
+                        self.e_bar, self._a_lag, Pp + Vq, V - Vq, Vq,
+                        math.exp(self.log_omega), 2.0 * abs(theta_meas - self._th) / h,
+                        self._T_lag, h,
+                    )
+                else:
+                    # method 5: white quantization only, the innovation's variance is matched
+                    z = e * e / (Pp + V)
                 self.log_omega = adapt_log_omega(
-                    self.log_omega, e * e / (Pp + V), self._rate, self._target, self._lw_lo,
-                    self._lw_hi,
+                    self.log_omega, z, self._rate, self._target, self._lw_lo, self._lw_hi
                 )
                 a = abs(current) - self._i_noise
                 self.x, self.P, self.sbar, mode = rarkf_update(
@@ -201,6 +225,7 @@ class TorqueEstimator:
                     self._robust, self._beta_min,
                 )
             out = self.x
+            self._th = theta_meas
         self.tau_hat, self.tau_meas, self.mode = out, tm, mode
         return out, tm, mode
 
