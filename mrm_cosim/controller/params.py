@@ -119,8 +119,10 @@ class ControllerParams:
     # --- signal conditioning ---
     # f_tau_lp: the fed-back torque's lag at the trajectory's frequency costs tracking (it enters
     # tau_lp / gamma and the torsion correction phi(tau_lp)); its noise and the loop's margin
-    # limit it. 4 Hz with the data-sheet RARKF (issue 12), paper run 80 s: link RMS
-    # 1.07e-4 / 7.45e-5 rad (3 Hz: 1.32e-4 / 7.58e-5 in 20 s); 6 Hz is a limit cycle
+    # limit it. Paper run, 20 s, link RMS / max after 2 s (rad), data-sheet RARKF of issue 12:
+    # 3 Hz 1.29e-4 / 2.77e-4 (joint 1), 7.81e-5 / 1.47e-4 (joint 2); 4 Hz 1.10e-4 / 2.59e-4,
+    # 7.76e-5 / 1.56e-4; 5 Hz max 3.46e-4 (joint 1); 6 Hz a limit cycle (3.5e-3 RMS). 4 Hz is
+    # the best of these, 1.5x below the limit cycle
     f_tau_lp: float = param(
         4.0, "Hz", "first-order low-pass of the fed-back torque tau_hat", **_POS
     )
