@@ -272,8 +272,9 @@ def main(argv: list[str] | None = None) -> int:
         doc = ["# Torque estimator cross-validation (issue 12)", "",
                "Made by `" + cmd + "` (`benchmarks/estimator_crossval.py`; its docstring "
                "describes the runs, the sets and the baseline). The estimators' constants were "
-               "chosen on the training set (`--set train`: arms C, D, seeds 101..103); this is "
-               f"the {args.set} set.", "", *arm_lines, "", *lines, ""]
+               "chosen on the training set (`--set train`: arms C, D, seeds 101..103) and the "
+               "paper scenario's tracking (`T_adapt`, see `mrm_cosim/estimator/params.py`); "
+               f"this is the {args.set} set.", "", *arm_lines, "", *lines, ""]
         args.write.write_text("\n".join(doc))
         print(f"\nwrote {args.write}")
     return 0
