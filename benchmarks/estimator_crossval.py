@@ -131,7 +131,8 @@ def run_case(case: tuple[str, str, ArmParams, int, float]) -> list[dict]:
 
 #: the training grid behind the defaults (``--set train --tune``); one entry per method
 TUNE_GRID: dict[int, dict[str, tuple[float, ...]]] = {
-    4: {"nis_target": (1.1, 1.25, 1.5), "beta_min": (2.0, 3.0, 4.0, 6.0), "T_adapt": (0.05, 0.1)},
+    4: {"nis_target": (1.1, 1.25), "beta_min": (3.0, 4.0, 6.0), "T_adapt": (0.05, 0.1),
+        "T_lag": (0.02, 0.04)},
     5: {"nis_target5": (0.8, 1.0, 1.25), "beta_min": (3.0, 6.0, 9.0)},
 }
 
@@ -271,8 +272,9 @@ def main(argv: list[str] | None = None) -> int:
         doc = ["# Torque estimator cross-validation (issue 12)", "",
                "Made by `" + cmd + "` (`benchmarks/estimator_crossval.py`; its docstring "
                "describes the runs, the sets and the baseline). The estimators' constants were "
-               "chosen on the training set (`--set train`: arms C, D, seeds 101..103); this is "
-               f"the {args.set} set.", "", *arm_lines, "", *lines, ""]
+               "chosen on the training set (`--set train`: arms C, D, seeds 101..103) and the "
+               "paper scenario's tracking (`T_adapt`, see `mrm_cosim/estimator/params.py`); "
+               f"this is the {args.set} set.", "", *arm_lines, "", *lines, ""]
         args.write.write_text("\n".join(doc))
         print(f"\nwrote {args.write}")
     return 0
