@@ -21,9 +21,9 @@ import numpy as np
 
 FILE = Path(__file__).resolve().parent / "data" / "plant_2dof_run.npz"
 N_SAMPLES = 1000
-#: the effects run: nine of the twelve effects, different per joint (hyst_k is low: with the
-#: default 2000 N.m/rad the Dahl state's pole, hyst_k |v| / hyst_tau, is beyond RK4's
-#: stability at these speeds and the plant diverges, see docs/integrator.md)
+#: the effects run: nine of the twelve effects, different per joint (hyst_k is low: the run was
+#: stored before the plant had a floor for the Dahl state's pole, hyst_k |v| / hyst_tau, and
+#: with the default 2000 N.m/rad it diverged then, see docs/integrator.md)
 EFFECTS = dict(hyst_tau_1=0.1, hyst_k_1=200.0, ke_A_1=3e-5, ke_n_1=1.0,
                stiff_scale_2=0.8, stiff_c3_1=1e-6, cog_A_2=0.002, strib_f_1=0.001,
                fc_delta_2=0.001, b_delta_1=0.001, pf_A_2=0.0005, drift_a_1=0.3,

@@ -43,7 +43,7 @@ from mrm_cosim.arm import JOINT_FIELDS, LINK_FIELDS, Arm
 from mrm_cosim.plant._jit import FAST, HOT
 from mrm_cosim.plant.compliance import phi_inv_d
 from mrm_cosim.plant.dynamics import LAMBDA_DT_CROSS, LAMBDA_DT_STICK, N_COARSE, OMEGA_DT
-from mrm_cosim.plant.effects import dahl_rate, dead_zone, friction_total
+from mrm_cosim.plant.effects import dahl_rate, dahl_substeps, dead_zone, friction_total
 
 # --- the packed parameter vector ---------------------------------------------------------
 #: header: joint count, then the arm's own fields
@@ -407,7 +407,9 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
     (:func:`friction_substeps` at ``LAMBDA_DT_CROSS``); else if one only comes within
     ``10 eps_w gamma`` of zero (its module's), ``n_sub // 2`` and at least the floor at
     ``LAMBDA_DT_STICK``; else ``n_coarse``; never below the stiffness floor of any joint.
-    ``n_coarse = 0`` takes ``n_sub`` everywhere (still raised by the stiffness floor).
+    ``n_coarse = 0`` takes ``n_sub`` everywhere (still raised by the stiffness floor). Each
+    joint with hysteresis also floors the count by its Dahl pole
+    (:func:`~mrm_cosim.plant.effects.dahl_substeps`).
 
     The friction floor is the largest of all joints, as ``dynamics`` takes it, although a
     joint's friction pole is fast only near its own zero speed: taking only the floors of the
@@ -439,6 +441,15 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
     f = stiff_substeps(p, hint, h)
     if f > m:
         m = f
+    for j in range(n):
+        o = HEAD + j * STRIDE
+        if p[o + C_hyst_tau] > 0.0:
+            # the Dahl state's pole, per joint (hysteresis effect; as dynamics.step_ws)
+            r = 1.0 / p[o + C_gamma] + kinematic_error(x[n + j], p, o)[1]
+            f = dahl_substeps(x[3 * n + j] * r - x[2 * n + j], k1[3 * n + j] * r - k1[2 * n + j],
+                              p[o + C_hyst_tau], p[o + C_hyst_k], h)
+            if f > m:
+                m = f
     _rk4_loop(t, x, tau_m, p, h, m, hint, ws)
     return m
 

@@ -24,7 +24,7 @@ import numpy as np
 from mrm_cosim.plant import _index as K
 from mrm_cosim.plant._jit import FAST, HOT
 from mrm_cosim.plant.compliance import phi_inv_d
-from mrm_cosim.plant.effects import dahl_rate, dead_zone, friction_total
+from mrm_cosim.plant.effects import dahl_rate, dahl_substeps, dead_zone, friction_total
 
 N_STATE = 10
 #: floats of the compliance warm start carried between right-hand-side calls (see :func:`rhs`)
@@ -278,6 +278,14 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
         m = stiff_substeps(p, hint, h)
         if m > n:
             n = m
+    for j in range(2):
+        if p[K.P_hyst_tau_1 + j] > 0.0:
+            # the Dahl state's pole (hysteresis effect): v = theta_dot (1/gamma + e') - q_dot
+            r = 1.0 / p[K.P_gamma] + kinematic_error(x[2 + j], p, j)[1]
+            m = dahl_substeps(x[6 + j] * r - x[4 + j], k1[6 + j] * r - k1[4 + j],
+                              p[K.P_hyst_tau_1 + j], p[K.P_hyst_k_1 + j], h)
+            if m > n:
+                n = m
     _rk4_loop(t, x, tau_m, p, h, n, hint, ws)
     return n
 

@@ -82,6 +82,29 @@ def dahl_rate(z: float, v: float, tau_h: float, k_h: float) -> float:
     return k_h * (v - abs(v) * z / tau_h)
 
 
+#: largest ``lambda dt`` of a sub-step for the Dahl state's pole (``hysteresis``, see
+#: :func:`dahl_substeps`); RK4 is stable for real poles up to 2.79
+LAMBDA_DT_DAHL = 1.0
+
+
+@nb.njit(**HOT)
+def dahl_substeps(v0: float, dv: float, tau_h: float, k_h: float, h: float) -> int:
+    """Sub-steps over ``h`` that keep ``lambda dt <= LAMBDA_DT_DAHL`` for the Dahl state's pole
+    ``lambda = hyst_k |v| / hyst_tau`` (the slope of :func:`dahl_rate` in ``z``); 0 when the
+    ``hysteresis`` effect is off. ``|v|`` is the larger of the torsion rate ``v0`` at the
+    sample's start and its extrapolation ``v0 + 1.5 h dv`` (as the friction floor extrapolates
+    the motor speed). Without this floor ``hyst_tau = 0.05 N.m`` at the default ``hyst_k``
+    diverged at the coarse sub-steps (docs/integrator.md).
+    """
+    if tau_h <= 0.0:
+        return 0
+    v = max(abs(v0), abs(v0 + 1.5 * h * dv))
+    m = math.ceil(h * abs(k_h) * v / (tau_h * LAMBDA_DT_DAHL))
+    if not m < 10000.0:  # also NaN: a state gone bad, caught by is_sane after the step
+        return 10000
+    return int(m)
+
+
 @nb.njit(**HOT)
 def friction_total(w: float, q: float, t: float, f_c: float, f_s: float, f_tau: float, b: float,
                    eps_w: float, strib_f: float, strib_v: float, fc_delta: float, b_delta: float,
