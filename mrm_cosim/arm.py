@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import Any
 
 from mrm_cosim.params import (
-    EFFECT_PARAMS,
     MIN_LINK_INERTIA,
     ArmParams,
     Effects,
@@ -35,6 +34,7 @@ from mrm_cosim.params import (
     _check,
     read_toml,
 )
+from mrm_cosim.plant.effects import EFFECT_STEMS as _EFFECT_STEMS
 
 #: joints an arm may have
 MAX_JOINTS = 7
@@ -44,9 +44,9 @@ MODULE_FIELDS: tuple[str, ...] = (
     "gamma", "I_m", "k_f0", "c_f", "k_w0", "c_w", "A_ke", "phi_ke", "f_c", "f_s", "f_tau", "b",
     "eps_w", "K_t", "tau_max", "N_m", "N_l", "sigma_i", "lsb_i",
 )
-#: effect parameters of one joint: the stems of EFFECT_PARAMS (``payload`` is the arm's m_p)
-EFFECT_STEMS: tuple[str, ...] = tuple(s for stems in EFFECT_PARAMS.values() for s in stems
-                                      if s != "m_p")
+#: effect parameters of one joint: the per-joint stems of the effect definitions
+#: (``plant/effects.py``; ``payload`` is the arm's m_p)
+EFFECT_STEMS: tuple[str, ...] = _EFFECT_STEMS
 #: every field of a Joint, in order (module fields, then effect stems)
 JOINT_FIELDS: tuple[str, ...] = MODULE_FIELDS + EFFECT_STEMS
 #: link fields -> the ArmParams field of link 1 (or of the elbow actuator) they take ranges from
@@ -67,13 +67,6 @@ def _derived(source: Field, default: float | None = None, desc: str | None = Non
     return field(default=source.default if default is None else default, metadata=meta)
 
 
-def _effect_desc(stem: str) -> str:
-    """The description of effect field ``stem``, for any joint (Effects writes joint 1's)."""
-    d = _EFFECT_FIELDS[f"{stem}_1"].metadata["description"]
-    return (d.replace("factor on I1", "factor on this link's I")
-            .replace("motor 1's I_m", "this joint's I_m").replace(", joint 1", ""))
-
-
 def _frozen(name: str, specs: list[tuple[str, type, Any]], doc: str) -> type:
     cls = make_dataclass(name, specs, frozen=True, namespace={
         "__doc__": doc, "replace": lambda self, **changes: replace(self, **changes)})
@@ -84,7 +77,7 @@ def _frozen(name: str, specs: list[tuple[str, type, Any]], doc: str) -> type:
 Joint = _frozen(
     "Joint",
     [(n, float, _derived(_ARM_PARAM_FIELDS[n])) for n in MODULE_FIELDS]
-    + [(s, float, _derived(_EFFECT_FIELDS[f"{s}_1"], desc=_effect_desc(s))) for s in EFFECT_STEMS],
+    + [(s, float, _derived(_EFFECT_FIELDS[f"{s}_1"])) for s in EFFECT_STEMS],
     "One joint module (a harmonic-drive joint with its motor and sensors) and its effects.\n\n"
     "Fields: :data:`MODULE_FIELDS` (meanings, units, ranges and defaults of the reference\n"
     "module, :class:`mrm_cosim.params.ArmParams`) and :data:`EFFECT_STEMS` (this joint's\n"

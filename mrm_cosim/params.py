@@ -5,8 +5,9 @@ Two frozen dataclasses, both flat so that every field is also the name of an FMU
 * :class:`ArmParams` -- the reference model (docs/model.md sections 1-5), defaults equal to
   ``reference_mrm2.toml``. Both joints are the same harmonic-drive module type, so the joint
   fields are shared by joint 1 and joint 2, as in the TOML file.
-* :class:`Effects` -- the effects library (``mrm_cosim/plant/effects.py`` documents the physics),
-  one field per joint (suffix ``_1``/``_2``); every default switches its effect off.
+* :class:`Effects` -- the effects library, generated from the one definition of each effect
+  (``mrm_cosim/plant/effects.py``, which also documents the physics), one field per joint
+  (suffix ``_1``/``_2``); every default switches its effect off.
 
 ``pack(arm, effects)`` lays both out in one float vector for the compiled right-hand side; the
 index of every field is a module constant (``IDX[name]``), so the compiled code reads constants.
@@ -16,12 +17,15 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields, make_dataclass, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from mrm_cosim.plant.effects import EFFECTS as _EFFECTS
+from mrm_cosim.plant.effects import JOINT_PARAMS as _JOINT_PARAMS
 
 
 class ParameterError(ValueError):
@@ -185,139 +189,52 @@ class ArmParams:
         return 3.0 / self.c_f
 
 
-def _e(default: float, unit: str, desc: str, **rng: Any) -> Any:
-    return param(default, unit, desc, **rng)
-
-
-# Upper bounds of the effects, generous (10 to 100 times what ``improve`` fits) but finite: a
-# friction excess of 1e300 N.m is no arm's, and it would turn every result into NaN.
-_TORQUE_M = dict(lo=0.0, lo_open=False, hi=10.0, hi_open=False)  # N.m at the motor shaft
-_DELTA_M = dict(lo=-10.0, lo_open=False, hi=10.0, hi_open=False)
-_PHASE = dict(lo=-1e3, lo_open=False, hi=1e3, hi_open=False)  # rad
-_ANGLE = dict(lo=0.0, lo_open=False, hi=1.0, hi_open=False)  # rad, link side
-_ANGLE_POS = dict(lo=0.0, hi=1.0, hi_open=False)
-_CYCLES = dict(lo=0.0, hi=1e3, hi_open=False)  # cycles per revolution or per rad
-_CYCLES0 = dict(lo=0.0, lo_open=False, hi=1e3, hi_open=False)
-_SCALE = dict(lo=0.0, hi=1e3, hi_open=False)  # factors on a reference value
-_TORQUE_L = dict(lo=0.0, lo_open=False, hi=1e3, hi_open=False)  # N.m, link side
-_SLOPE = dict(lo=0.0, hi=1e12, hi_open=False)  # N.m/rad
-_SPEED = dict(lo=0.0, hi=1e4, hi_open=False)  # rad/s
-_DRIFT = dict(lo=-1.0, hi=100.0, hi_open=False)
-_TIME = dict(lo=0.0, hi=1e9, hi_open=False)  # s
-_KT = dict(lo=0.0, hi=100.0, hi_open=False)
-
-
-# The effects library: effect name -> its parameter stems. The physics and equations live in
-# mrm_cosim/plant/effects.py (one docstring per effect); the FMU exposes every field.
-EFFECT_PARAMS: dict[str, tuple[str, ...]] = {
-    "hysteresis": ("hyst_tau", "hyst_k"),
-    "backlash": ("backlash", "backlash_eps"),
-    "kinematic_error": ("ke_A", "ke_n", "ke_phi"),
-    "stiffness": ("stiff_scale", "stiff_c3"),
-    "cogging": ("cog_A", "cog_n", "cog_phi"),
-    "stribeck": ("strib_f", "strib_v"),
-    "coulomb_viscous": ("fc_delta", "b_delta"),
-    "position_friction": ("pf_A", "pf_k", "pf_phi"),
-    "friction_drift": ("drift_a", "drift_tau"),
-    "payload": ("m_p",),
-    "inertia": ("link_inertia_scale", "motor_inertia_scale"),
-    "torque_constant": ("kt_scale",),
-}
+# The effects library: generated from the one definition of each effect
+# (mrm_cosim/plant/effects.py, docs/adding_an_effect.md); the FMU exposes every field.
+#: effect name -> its parameter stems
+EFFECT_PARAMS: dict[str, tuple[str, ...]] = {e.name: e.stems for e in _EFFECTS}
 EFFECT_NAMES: tuple[str, ...] = tuple(EFFECT_PARAMS)
+#: joints of the reference arm's effect fields (suffix ``_1``, ``_2``)
+EFFECT_JOINTS = (1, 2)
 
 
-@dataclass(frozen=True)
-class Effects:
-    """Optional physical effects, per joint (``_1``, ``_2``); the defaults switch all off.
+def _effects_validate(self: Any) -> Any:
+    """Raise :class:`ParameterError` naming the first field outside its range."""
+    validate_fields(self)
+    return self
 
-    ``payload`` is the reference field :attr:`ArmParams.m_p`. See ``mrm_cosim.plant.effects``.
-    """
 
-    # hysteresis: Dahl-type state in the transmitted torque
-    hyst_tau_1: float = _e(0.0, "N.m", "hysteresis: half-height of the torque loop", **_TORQUE_L)
-    hyst_tau_2: float = _e(0.0, "N.m", "hysteresis: half-height of the torque loop", **_TORQUE_L)
-    hyst_k_1: float = _e(2000.0, "N.m/rad", "hysteresis: initial slope of a Dahl branch", **_SLOPE)
-    hyst_k_2: float = _e(2000.0, "N.m/rad", "hysteresis: initial slope of a Dahl branch", **_SLOPE)
-    # backlash: smooth dead zone of the torsion
-    backlash_1: float = _e(0.0, "rad", "backlash: half-width of the dead zone, link side", **_ANGLE)
-    backlash_2: float = _e(0.0, "rad", "backlash: half-width of the dead zone, link side", **_ANGLE)
-    backlash_eps_1: float = _e(2e-5, "rad", "backlash: smoothing of the dead-zone corners",
-                               **_ANGLE_POS)
-    backlash_eps_2: float = _e(2e-5, "rad", "backlash: smoothing of the dead-zone corners",
-                               **_ANGLE_POS)
-    # kinematic_error: one extra harmonic of the transmission error in the motor angle
-    ke_A_1: float = _e(0.0, "rad", "kinematic error: extra harmonic amplitude, link side", **_ANGLE)
-    ke_A_2: float = _e(0.0, "rad", "kinematic error: extra harmonic amplitude, link side", **_ANGLE)
-    ke_n_1: float = _e(1.0, "1", "kinematic error: cycles per motor revolution", **_CYCLES)
-    ke_n_2: float = _e(1.0, "1", "kinematic error: cycles per motor revolution", **_CYCLES)
-    ke_phi_1: float = _e(0.0, "rad", "kinematic error: phase of the extra harmonic", **_PHASE)
-    ke_phi_2: float = _e(0.0, "rad", "kinematic error: phase of the extra harmonic", **_PHASE)
-    # stiffness: level and shape of the compliance
-    stiff_scale_1: float = _e(1.0, "1", "stiffness: factor on the whole stiffness curve", **_SCALE)
-    stiff_scale_2: float = _e(1.0, "1", "stiffness: factor on the whole stiffness curve", **_SCALE)
-    stiff_c3_1: float = _e(0.0, "rad/(N.m)3", "stiffness: extra cubic compliance", **_ANGLE)
-    stiff_c3_2: float = _e(0.0, "rad/(N.m)3", "stiffness: extra cubic compliance", **_ANGLE)
-    # cogging: motor torque ripple
-    cog_A_1: float = _e(0.0, "N.m", "cogging: ripple amplitude, motor shaft", **_TORQUE_M)
-    cog_A_2: float = _e(0.0, "N.m", "cogging: ripple amplitude, motor shaft", **_TORQUE_M)
-    cog_n_1: float = _e(6.0, "1", "cogging: cycles per motor revolution", **_CYCLES)
-    cog_n_2: float = _e(6.0, "1", "cogging: cycles per motor revolution", **_CYCLES)
-    cog_phi_1: float = _e(0.0, "rad", "cogging: phase", **_PHASE)
-    cog_phi_2: float = _e(0.0, "rad", "cogging: phase", **_PHASE)
-    # stribeck: extra low-speed friction excess (Gaussian shape of its own)
-    strib_f_1: float = _e(0.0, "N.m", "stribeck: extra static excess, motor shaft", **_TORQUE_M)
-    strib_f_2: float = _e(0.0, "N.m", "stribeck: extra static excess, motor shaft", **_TORQUE_M)
-    strib_v_1: float = _e(0.05, "rad/s", "stribeck: Stribeck speed of the extra term, on w",
-                          **_SPEED)
-    strib_v_2: float = _e(0.05, "rad/s", "stribeck: Stribeck speed of the extra term, on w",
-                          **_SPEED)
-    # coulomb_viscous: changed friction levels (added to f_c and b)
-    fc_delta_1: float = _e(0.0, "N.m", "coulomb_viscous: change of Coulomb friction", **_DELTA_M)
-    fc_delta_2: float = _e(0.0, "N.m", "coulomb_viscous: change of Coulomb friction", **_DELTA_M)
-    b_delta_1: float = _e(0.0, "N.m.s/rad", "coulomb_viscous: change of viscous friction",
-                          **_DELTA_M)
-    b_delta_2: float = _e(0.0, "N.m.s/rad", "coulomb_viscous: change of viscous friction",
-                          **_DELTA_M)
-    # position_friction: friction varying with the joint position (the paper's f_q)
-    pf_A_1: float = _e(0.0, "N.m", "position_friction: amplitude, motor shaft", **_TORQUE_M)
-    pf_A_2: float = _e(0.0, "N.m", "position_friction: amplitude, motor shaft", **_TORQUE_M)
-    pf_k_1: float = _e(2.0, "1/rad", "position_friction: cycles per rad of joint angle", **_CYCLES0)
-    pf_k_2: float = _e(2.0, "1/rad", "position_friction: cycles per rad of joint angle", **_CYCLES0)
-    pf_phi_1: float = _e(0.0, "rad", "position_friction: phase", **_PHASE)
-    pf_phi_2: float = _e(0.0, "rad", "position_friction: phase", **_PHASE)
-    # friction_drift: friction level changing during the run
-    drift_a_1: float = _e(0.0, "1", "friction_drift: final relative change of friction", **_DRIFT)
-    drift_a_2: float = _e(0.0, "1", "friction_drift: final relative change of friction", **_DRIFT)
-    drift_tau_1: float = _e(20.0, "s", "friction_drift: time constant", **_TIME)
-    drift_tau_2: float = _e(20.0, "s", "friction_drift: time constant", **_TIME)
-    # inertia: scale factors (link i's own inertia I_i; motor i's rotor I_m)
-    link_inertia_scale_1: float = _e(1.0, "1", "inertia: factor on I1", **_SCALE)
-    link_inertia_scale_2: float = _e(1.0, "1", "inertia: factor on I2", **_SCALE)
-    motor_inertia_scale_1: float = _e(1.0, "1", "inertia: factor on motor 1's I_m", **_SCALE)
-    motor_inertia_scale_2: float = _e(1.0, "1", "inertia: factor on motor 2's I_m", **_SCALE)
-    # torque_constant: true torque per commanded torque (the drive converts with the nominal K_t)
-    kt_scale_1: float = _e(1.0, "1", "torque_constant: true K_t / nominal K_t, joint 1", **_KT)
-    kt_scale_2: float = _e(1.0, "1", "torque_constant: true K_t / nominal K_t, joint 2", **_KT)
+def _effects_replace(self: Any, **changes: float) -> Any:
+    return replace(self, **changes)
 
-    def validate(self) -> Effects:
-        """Raise :class:`ParameterError` naming the first field outside its range."""
-        validate_fields(self)
-        return self
 
-    def replace(self, **changes: float) -> Effects:
-        return replace(self, **changes)
+def _effects_active(self: Any) -> list[str]:
+    """Names of the effects that differ from their off state (``payload`` excluded)."""
+    out = []
+    for e in _EFFECTS:
+        if any(getattr(self, f"{p.stem}_{j}") != p.default for p in e.params
+               if not p.arm_field for j in EFFECT_JOINTS):
+            out.append(e.name)
+    return out
 
-    def active(self) -> list[str]:
-        """Names of the effects that differ from their off state (``payload`` excluded)."""
-        off = Effects()
-        out = []
-        for name, stems in EFFECT_PARAMS.items():
-            for stem in stems:
-                if any(getattr(self, f"{stem}_{j}", None) != getattr(off, f"{stem}_{j}", None)
-                       for j in (1, 2)):
-                    out.append(name)
-                    break
-        return out
+
+#: Optional physical effects, per joint (``_1``, ``_2``); the defaults switch all off. Fields:
+#: for each effect of ``mrm_cosim.plant.effects.EFFECTS``, each parameter, joint 1 then 2 (the
+#: kernels rely on this order: ``plant/_index.py``). ``payload`` is :attr:`ArmParams.m_p`.
+Effects = make_dataclass(
+    "Effects",
+    [(f"{p.stem}_{j}", float, param(p.default, p.unit, p.desc, **p.rng))
+     for p in _JOINT_PARAMS for j in EFFECT_JOINTS],
+    frozen=True,
+    namespace={"validate": _effects_validate, "replace": _effects_replace,
+               "active": _effects_active,
+               "__doc__": "Optional physical effects, per joint (``_1``, ``_2``); the defaults "
+                          "switch all off.\n\nGenerated from "
+                          ":data:`mrm_cosim.plant.effects.EFFECTS` (one definition per "
+                          "effect); ``payload`` is the reference field "
+                          ":attr:`ArmParams.m_p`."},
+)
+Effects.__module__ = __name__
 
 
 ARM_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(ArmParams))

@@ -11,20 +11,33 @@ from pathlib import Path
 import pytest
 
 from mrm_cosim.diagnosis.improve import FREE
-from mrm_cosim.params import ALL_FIELDS, EFFECT_NAMES, EFFECT_PARAMS, IDX, ArmParams, Effects
+from mrm_cosim.params import (
+    ALL_FIELDS,
+    ARM_FIELDS,
+    EFFECT_NAMES,
+    EFFECT_PARAMS,
+    IDX,
+    ArmParams,
+    Effects,
+)
 from mrm_cosim.plant import _index
+from mrm_cosim.plant.effects import BY_NAME
 
 
 def test_kernel_index_file_is_the_generated_one():
     """Numba reads ``plant/_index.py``'s integers as constants: a stale file would mis-index
-    every kernel silently. It must be what ``_generate()`` makes from ``ALL_FIELDS``."""
+    every kernel silently. Its written-out part must be what ``_generate()`` makes from
+    ``ARM_FIELDS``, and every ``P_<name>``, the effect fields' derived ones included, must be
+    ``IDX[name]``."""
     text = Path(_index.__file__).read_text()
     assigned = dict(re.findall(r"^P_(\w+) = (\d+)$", text, flags=re.M))
-    assert {k: int(v) for k, v in assigned.items()} == IDX
-    assert list(assigned) == list(ALL_FIELDS)
+    assert list(assigned) == list(ARM_FIELDS) + ["EFFECTS"]
+    assert {k: int(v) for k, v in assigned.items() if k != "EFFECTS"} == {
+        n: IDX[n] for n in ARM_FIELDS}
     assert _index._generate() in text
     for name, i in IDX.items():
         assert getattr(_index, f"P_{name}") == i
+    assert list(IDX) == list(ALL_FIELDS) and sorted(IDX.values()) == list(range(len(IDX)))
 
 
 def test_every_parameter_field_is_packed_once():
@@ -53,7 +66,7 @@ def test_fit_bounds_are_fields_of_their_effect_within_their_ranges(effect):
     """A fitted parameter belongs to its effect (friction effects also refit the friction
     level of ``coulomb_viscous``), and its bounds lie inside the field's allowed range."""
     own = set(EFFECT_PARAMS[effect])
-    if effect in ("stribeck", "position_friction", "friction_drift"):
+    if BY_NAME[effect].refits_friction:
         own |= set(EFFECT_PARAMS["coulomb_viscous"])
     ranges = {f.name: f.metadata["range"] for f in fields(Effects) + fields(ArmParams)}
     assert FREE[effect], effect

@@ -119,8 +119,8 @@ def _alien_rhs(t, x, tau_m, p, form, a, dx, hint):
         elif form == F_CV:
             df[2 + j] -= a[0] * 2.0 / math.pi * math.atan(w / a[1]) + a[2] * w * abs(w)
         elif form == F_DRIFT_LIN or form == F_DRIFT_SIGMOID:
-            fr = friction_total(w, x[j], t, p[K.P_f_c], p[K.P_f_s], p[K.P_f_tau], p[K.P_b],
-                                p[K.P_eps_w], 0.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+            # the plant's friction with its effects (all off here: the form is the drift)
+            fr = friction_total(w, x[j], t, p, K.P_gamma, K.P_EFFECTS + j, K.EFFECT_STRIDE)
             if form == F_DRIFT_LIN:
                 m = a[0] * t
             else:

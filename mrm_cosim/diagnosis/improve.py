@@ -23,15 +23,18 @@ error even the true Stribeck model kept 0.42-0.53 of the reference model's held-
 (reversal artefacts, exactly where Stribeck friction acts; on synthetic 60 s files, seeds 1-2);
 now it keeps 0.03-0.14, and the other effects' figures did not fall.
 
-Friction effects re-fit the nominal Coulomb and viscous levels with them (a friction that
-varies with position or time also moves its mean level); the others fit their own parameters.
-Nonlinear shape parameters without a good local start (a harmonic number, a Stribeck speed, a
-hysteresis width) start from the best variant of the diagnosis grid.
+The fitted parameters, their bounds and start values come from each effect's one definition
+(``mrm_cosim/plant/effects.py``): friction effects marked ``refits_friction`` re-fit the nominal
+Coulomb and viscous levels with them (a friction that varies with position or time also moves
+its mean level); the others fit their own parameters. Nonlinear shape parameters without a good
+local start (a harmonic number, a Stribeck speed, a hysteresis width) start from the best
+variant of the diagnosis grid, or from the definition's ``grid`` of starts.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -49,6 +52,7 @@ from mrm_cosim.diagnosis.residuals import (
     smooth,
 )
 from mrm_cosim.params import EFFECT_NAMES, ArmParams, Effects, ParameterError, read_toml
+from mrm_cosim.plant.effects import BY_NAME, EFFECTS, Effect
 
 TRAIN_FRACTION = 0.7
 #: offsets and draws averaged for the held-out error's sensor-noise level
@@ -63,29 +67,22 @@ class Param:
     log: bool = False
 
 
-def _joint_params(stems: list[tuple[str, float, float, bool]]) -> list[Param]:
-    return [Param(f"{s}_{j}", lo, hi, log) for s, lo, hi, log in stems for j in (1, 2)]
+def _free(effect: Effect) -> list[Param]:
+    """The fitted parameters of ``effect``: those of its definition with fit bounds
+    (``plant/effects.py``), then, for a friction effect that re-fits the friction level, those
+    of ``coulomb_viscous``; per joint, joint 1 then 2."""
+    own = [p for p in effect.params if p.fit is not None]
+    if effect.refits_friction:
+        own += [p for p in BY_NAME["coulomb_viscous"].params if p.fit is not None]
+    out = []
+    for p in own:
+        names = [p.stem] if p.arm_field else [f"{p.stem}_{j}" for j in (1, 2)]
+        out += [Param(n, p.fit.lo, p.fit.hi, p.fit.log) for n in names]
+    return out
 
 
-_FRICTION_LEVEL = [("fc_delta", -0.05, 0.05, False), ("b_delta", -0.05, 0.05, False)]
-FREE: dict[str, list[Param]] = {
-    "hysteresis": _joint_params([("hyst_tau", 0.0, 5.0, False), ("hyst_k", 10.0, 1e7, True)]),
-    "backlash": _joint_params([("backlash", 0.0, 5e-3, False)]),
-    "kinematic_error": _joint_params([("ke_A", 0.0, 1e-3, False), ("ke_phi", -10.0, 10.0, False)]),
-    "stiffness": _joint_params([("stiff_scale", 0.1, 10.0, True), ("stiff_c3", 0.0, 1e-4, False)]),
-    "cogging": _joint_params([("cog_A", 0.0, 0.05, False), ("cog_phi", -10.0, 10.0, False)]),
-    "stribeck": _joint_params([("strib_f", 0.0, 0.05, False), ("strib_v", 1e-4, 1.0, True)]
-                              + _FRICTION_LEVEL),
-    "coulomb_viscous": _joint_params(_FRICTION_LEVEL),
-    "position_friction": _joint_params([("pf_A", 0.0, 0.05, False), ("pf_k", 0.0, 20.0, False),
-                                        ("pf_phi", -10.0, 10.0, False)] + _FRICTION_LEVEL),
-    "friction_drift": _joint_params([("drift_a", -0.95, 5.0, False),
-                                     ("drift_tau", 0.1, 1e4, True)] + _FRICTION_LEVEL),
-    "payload": [Param("m_p", 0.0, 20.0)],
-    "inertia": _joint_params([("link_inertia_scale", 0.1, 10.0, True),
-                              ("motor_inertia_scale", 0.1, 10.0, True)]),
-    "torque_constant": _joint_params([("kt_scale", 0.2, 5.0, True)]),
-}
+#: effect -> its fitted parameters and their bounds (from the effect definitions)
+FREE: dict[str, list[Param]] = {e.name: _free(e) for e in EFFECTS}
 
 
 class _Problem:
@@ -137,9 +134,12 @@ def _apply(arm: ArmParams, effects: Effects, params: list[Param], x: np.ndarray
 
 def _start_values(effect: str, ctx_problem: _Problem, effects: Effects, arm: ArmParams
                   ) -> dict[str, float]:
-    """Starting values: the best diagnosis variant's shape and linear coefficients."""
-    from mrm_cosim.diagnosis.candidates import Context  # noqa: F401 - documentation
-
+    """Starting values: the effect definition's ``start`` (``plant/effects.py``) of the best
+    diagnosis variant's shape and linear coefficients; none for an effect started from its
+    ``grid`` only (:func:`_grid_starts`)."""
+    spec = BY_NAME[effect]
+    if spec.start is None:
+        return {}
     ctx = make_context(ctx_problem.sig, arm, effects)
     idx, scale = ctx_problem.idx, ctx_problem.scale
     y = (smooth(ctx.base_residual)[idx] / scale)
@@ -155,53 +155,34 @@ def _start_values(effect: str, ctx_problem: _Problem, effects: Effects, arm: Arm
             best = (rss, v, beta)
     _, v, beta = best
     coef = dict(zip(v.names, beta, strict=True))
+
+    def lookup(suffix: str) -> Callable[[str], float]:
+        def get(name: str) -> float:
+            try:
+                return float(coef[name + suffix])
+            except KeyError:
+                raise KeyError(f"effect {effect}: its start values read the coefficient "
+                               f"{name + suffix}, which its candidate builder does not make "
+                               f"(it makes {', '.join(v.names)})") from None
+        return get
+
+    if any(p.arm_field for p in spec.params):  # payload: the arm's own field
+        return spec.start(lookup(""), v.shape, lambda stem: float(getattr(arm, stem)))
     s: dict[str, float] = {}
     for j in (1, 2):
-        if effect == "hysteresis":
-            tau_h = max(abs(coef.get(f"hyst_tau_{j}", 0.0)), 1e-3)
-            s[f"hyst_tau_{j}"] = tau_h
-            s[f"hyst_k_{j}"] = tau_h / v.shape["width"]
-        elif effect == "backlash":
-            s[f"backlash_{j}"] = max(coef.get(f"backlash_{j}", 0.0), 0.0) * v.shape["width"]
-        elif effect == "kinematic_error":
-            a, b = coef[f"ke_sin_{j}"], coef[f"ke_cos_{j}"]
-            s[f"ke_n_{j}"] = v.shape["n"]
-            s[f"ke_A_{j}"] = math.hypot(a, b)
-            s[f"ke_phi_{j}"] = math.atan2(b, a)
-        elif effect == "cogging":
-            a, b = coef[f"cog_sin_{j}"], coef[f"cog_cos_{j}"]
-            s[f"cog_n_{j}"] = v.shape["n"]
-            s[f"cog_A_{j}"] = math.hypot(a, b)
-            s[f"cog_phi_{j}"] = math.atan2(b, a)
-        elif effect == "stribeck":
-            s[f"strib_v_{j}"] = v.shape["v"]
-            s[f"strib_f_{j}"] = max(coef[f"strib_f_{j}"], 0.0)
-        elif effect == "stiffness":
-            lev = v.shape["level"]
-            s[f"stiff_scale_{j}"] = 1.0 + (lev - 1.0) * coef[f"stiff_level_{j}"]
-        elif effect == "coulomb_viscous":
-            s[f"fc_delta_{j}"] = coef[f"fc_delta_{j}"]
-            s[f"b_delta_{j}"] = coef[f"b_delta_{j}"]
-        elif effect == "inertia":
-            s[f"link_inertia_scale_{j}"] = 1.0 + coef[f"link_inertia_scale_{j}"]
-            s[f"motor_inertia_scale_{j}"] = 1.0 + coef[f"motor_inertia_scale_{j}"]
-        elif effect == "torque_constant":
-            s[f"kt_scale_{j}"] = 1.0 + coef[f"kt_torque_{j}"]
-    if effect == "payload":
-        s["m_p"] = arm.m_p + coef["m_p"]
+        vals = spec.start(lookup(f"_{j}"), v.shape,
+                          lambda stem, j=j: float(getattr(effects, f"{stem}_{j}")))
+        s.update({f"{k}_{j}": val for k, val in vals.items()})
     return s
 
 
 def _grid_starts(effect: str) -> list[dict[str, float]]:
-    """Several starts for effects whose plant form is not linear in a shape parameter."""
-    if effect == "position_friction":
-        return [{f"pf_k_{j}": k for j in (1, 2)} | {f"pf_phi_{j}": ph for j in (1, 2)}
-                | {f"pf_A_{j}": 0.001 for j in (1, 2)}
-                for k in (1.0, 2.0, 4.0) for ph in (0.0, math.pi / 2, math.pi, -math.pi / 2)]
-    if effect == "friction_drift":
-        return [{f"drift_tau_{j}": tau for j in (1, 2)} | {f"drift_a_{j}": a for j in (1, 2)}
-                for tau in (5.0, 30.0, 200.0) for a in (-0.3, 0.3)]
-    return [{}]
+    """Several starts for effects whose plant form is not linear in a shape parameter (the
+    ``grid`` of its definition, for both joints)."""
+    grid = BY_NAME[effect].grid
+    if not grid:
+        return [{}]
+    return [{f"{k}_{j}": val for j in (1, 2) for k, val in g.items()} for g in grid]
 
 
 @dataclass

@@ -230,10 +230,7 @@ _BAND_POINTS = 5
 
 @nb.njit(cache=True)
 def _friction_at(w: float, q: float, t: float, p: np.ndarray, j: int) -> float:
-    return friction_total(w, q, t, p[K.P_f_c], p[K.P_f_s], p[K.P_f_tau], p[K.P_b], p[K.P_eps_w],
-                          p[K.P_strib_f_1 + j], p[K.P_strib_v_1 + j], p[K.P_fc_delta_1 + j],
-                          p[K.P_b_delta_1 + j], p[K.P_pf_A_1 + j], p[K.P_pf_k_1 + j],
-                          p[K.P_pf_phi_1 + j], p[K.P_drift_a_1 + j], p[K.P_drift_tau_1 + j])
+    return friction_total(w, q, t, p, K.P_gamma, K.P_EFFECTS + j, K.EFFECT_STRIDE)
 
 
 @nb.njit(cache=True)

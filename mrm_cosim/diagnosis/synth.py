@@ -16,29 +16,15 @@ import numpy as np
 
 from mrm_cosim.params import EFFECT_NAMES, IDX, ArmParams, Effects, pack
 from mrm_cosim.plant.dynamics import link_terms
+from mrm_cosim.plant.effects import BY_NAME, EFFECTS
 from mrm_cosim.plant.stepper import PlantStepper
 
-#: effect name -> (field stem -> value at amplitude 1, per joint). Fields not listed keep their
-#: defaults. The level is chosen so that a medium effect moves the residuals several times above
-#: the sensor noise and a small one (amplitude 0.5) still does.
+#: effect name -> (field stem -> value at amplitude 1, per joint), from the effect definitions
+#: (``plant/effects.py``, their :class:`~mrm_cosim.plant.effects.Level`). Fields not listed keep
+#: their defaults. The level is chosen so that a medium effect moves the residuals several times
+#: above the sensor noise and a small one (amplitude 0.5) still does.
 MEDIUM: dict[str, dict[str, float]] = {
-    "hysteresis": {"hyst_tau": 0.25, "hyst_k": 3000.0},
-    "backlash": {"backlash": 1.0e-4},
-    "kinematic_error": {"ke_A": 8.0e-5, "ke_n": 1.0},
-    "stiffness": {"stiff_scale": -0.15},  # relative change
-    "cogging": {"cog_A": 0.002, "cog_n": 6.0},
-    "stribeck": {"strib_f": 0.003, "strib_v": 0.03},
-    "coulomb_viscous": {"fc_delta": 0.002, "b_delta": 0.002},
-    "position_friction": {"pf_A": 0.002, "pf_k": 2.0},
-    "friction_drift": {"drift_a": -0.35, "drift_tau": 15.0},
-    "payload": {"m_p": 0.25},
-    "inertia": {"link_inertia_scale": 0.35, "motor_inertia_scale": 0.3},  # relative changes
-    "torque_constant": {"kt_scale": -0.12},  # relative change
-}
-_SCALES = {"stiff_scale", "link_inertia_scale", "motor_inertia_scale", "kt_scale"}
-_AMPLITUDE_PARAMS = {"hyst_tau", "backlash", "ke_A", "stiff_scale", "cog_A", "strib_f",
-                     "fc_delta", "b_delta", "pf_A", "drift_a", "m_p", "link_inertia_scale",
-                     "motor_inertia_scale", "kt_scale"}
+    e.name: {p.stem: p.level.value for p in e.params if p.level is not None} for e in EFFECTS}
 
 
 def effect_values(effect: str, amplitude: float = 1.0) -> tuple[dict[str, float], float]:
@@ -51,17 +37,19 @@ def effect_values(effect: str, amplitude: float = 1.0) -> tuple[dict[str, float]
     m_p = 0.0
     if effect == "none":
         return fields, m_p
-    for stem, v in MEDIUM[effect].items():
-        val = v * amplitude if stem in _AMPLITUDE_PARAMS else v
-        if stem in _SCALES:
+    for p in BY_NAME[effect].params:
+        lev = p.level
+        if lev is None:
+            continue
+        val = lev.value * amplitude if lev.scales else lev.value
+        if lev.relative:
             val = 1.0 + val
-        if stem == "drift_a":
-            val = max(val, -0.9)
-        if stem == "m_p":
+        val = max(val, lev.lo)
+        if p.arm_field:
             m_p = val
             continue
         for j in (1, 2):
-            fields[f"{stem}_{j}"] = val
+            fields[f"{p.stem}_{j}"] = val
     return fields, m_p
 
 

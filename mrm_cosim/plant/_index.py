@@ -1,8 +1,13 @@
-"""Index of every plant parameter in the packed vector (generated from mrm_cosim.params).
+"""Index of every plant parameter in the packed vector (``mrm_cosim.params.pack``).
 
-Numba reads module-level integers as compile-time constants; tests/test_params.py checks that
-this file matches ``mrm_cosim.params.IDX``. Regenerate with ``python -m mrm_cosim.plant._index``.
+Numba reads module-level integers as compile-time constants. The reference arm's fields are
+written out (generated from ``ArmParams``; regenerate with ``python -m mrm_cosim.plant._index``);
+the effect fields ``P_<stem>_<j>`` follow them and are derived from the effect definitions
+(``plant/effects.py``): for each stem, joint 1 then joint 2, as ``params.Effects`` orders them.
+tests/test_params.py checks that every ``P_<name>`` equals ``mrm_cosim.params.IDX[name]``.
 """
+
+from mrm_cosim.plant.effects import EFFECT_STEMS as _STEMS
 
 P_g = 0
 P_m1 = 1
@@ -36,61 +41,25 @@ P_N_l = 28
 P_sigma_i = 29
 P_lsb_i = 30
 P_seed = 31
-P_hyst_tau_1 = 32
-P_hyst_tau_2 = 33
-P_hyst_k_1 = 34
-P_hyst_k_2 = 35
-P_backlash_1 = 36
-P_backlash_2 = 37
-P_backlash_eps_1 = 38
-P_backlash_eps_2 = 39
-P_ke_A_1 = 40
-P_ke_A_2 = 41
-P_ke_n_1 = 42
-P_ke_n_2 = 43
-P_ke_phi_1 = 44
-P_ke_phi_2 = 45
-P_stiff_scale_1 = 46
-P_stiff_scale_2 = 47
-P_stiff_c3_1 = 48
-P_stiff_c3_2 = 49
-P_cog_A_1 = 50
-P_cog_A_2 = 51
-P_cog_n_1 = 52
-P_cog_n_2 = 53
-P_cog_phi_1 = 54
-P_cog_phi_2 = 55
-P_strib_f_1 = 56
-P_strib_f_2 = 57
-P_strib_v_1 = 58
-P_strib_v_2 = 59
-P_fc_delta_1 = 60
-P_fc_delta_2 = 61
-P_b_delta_1 = 62
-P_b_delta_2 = 63
-P_pf_A_1 = 64
-P_pf_A_2 = 65
-P_pf_k_1 = 66
-P_pf_k_2 = 67
-P_pf_phi_1 = 68
-P_pf_phi_2 = 69
-P_drift_a_1 = 70
-P_drift_a_2 = 71
-P_drift_tau_1 = 72
-P_drift_tau_2 = 73
-P_link_inertia_scale_1 = 74
-P_link_inertia_scale_2 = 75
-P_motor_inertia_scale_1 = 76
-P_motor_inertia_scale_2 = 77
-P_kt_scale_1 = 78
-P_kt_scale_2 = 79
+
+#: index of the first effect field; joint j's (0-based) effect stem ``E_<stem>`` of
+#: ``plant/effects.py`` is at ``P_EFFECTS + j + 2 E_<stem>``
+P_EFFECTS = 32
+#: stride between the effect stems of one joint
+EFFECT_STRIDE = 2
+for _i, _stem in enumerate(_STEMS):
+    for _j in (1, 2):
+        globals()[f"P_{_stem}_{_j}"] = P_EFFECTS + EFFECT_STRIDE * _i + _j - 1
+del _i, _j, _stem
 
 
 def _generate() -> str:
-    from mrm_cosim.params import ALL_FIELDS
+    from mrm_cosim.params import ARM_FIELDS
 
-    body = "\n".join(f"P_{n} = {i}" for i, n in enumerate(ALL_FIELDS))
-    return body
+    return "\n".join(f"P_{n} = {i}" for i, n in enumerate(ARM_FIELDS)) + (
+        f"\n\n#: index of the first effect field; joint j's (0-based) effect stem "
+        f"``E_<stem>`` of\n#: ``plant/effects.py`` is at ``P_EFFECTS + j + 2 E_<stem>``\n"
+        f"P_EFFECTS = {len(ARM_FIELDS)}")
 
 
 if __name__ == "__main__":

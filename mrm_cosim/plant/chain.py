@@ -39,11 +39,18 @@ import math
 import numba as nb
 import numpy as np
 
-from mrm_cosim.arm import JOINT_FIELDS, LINK_FIELDS, Arm
+from mrm_cosim.arm import EFFECT_STEMS, JOINT_FIELDS, LINK_FIELDS, Arm
 from mrm_cosim.plant._jit import FAST, HOT
 from mrm_cosim.plant.compliance import phi_inv_d
 from mrm_cosim.plant.dynamics import LAMBDA_DT_CROSS, LAMBDA_DT_STICK, N_COARSE, OMEGA_DT
-from mrm_cosim.plant.effects import dahl_rate, dahl_substeps, dead_zone, friction_total
+from mrm_cosim.plant.effects import (
+    cogging_torque,
+    dahl_rate,
+    dahl_substeps,
+    dead_zone,
+    friction_peak,
+    friction_total,
+)
 
 # --- the packed parameter vector ---------------------------------------------------------
 #: header: joint count, then the arm's own fields
@@ -60,15 +67,12 @@ C_k_w0, C_c_w, C_A_ke, C_phi_ke = _F["k_w0"], _F["c_w"], _F["A_ke"], _F["phi_ke"
 C_f_c, C_f_s, C_f_tau, C_b, C_eps_w = _F["f_c"], _F["f_s"], _F["f_tau"], _F["b"], _F["eps_w"]
 C_K_t, C_tau_max, C_N_m, C_N_l = _F["K_t"], _F["tau_max"], _F["N_m"], _F["N_l"]
 C_sigma_i, C_lsb_i = _F["sigma_i"], _F["lsb_i"]
+#: the joint's effect fields (``plant/effects.py``'s stems, stride 1) start here
+C_EFFECTS = len(JOINT_FIELDS) - len(EFFECT_STEMS)
 C_hyst_tau, C_hyst_k = _F["hyst_tau"], _F["hyst_k"]
 C_backlash, C_backlash_eps = _F["backlash"], _F["backlash_eps"]
 C_ke_A, C_ke_n, C_ke_phi = _F["ke_A"], _F["ke_n"], _F["ke_phi"]
 C_stiff_scale, C_stiff_c3 = _F["stiff_scale"], _F["stiff_c3"]
-C_cog_A, C_cog_n, C_cog_phi = _F["cog_A"], _F["cog_n"], _F["cog_phi"]
-C_strib_f, C_strib_v = _F["strib_f"], _F["strib_v"]
-C_fc_delta, C_b_delta = _F["fc_delta"], _F["b_delta"]
-C_pf_A, C_pf_k, C_pf_phi = _F["pf_A"], _F["pf_k"], _F["pf_phi"]
-C_drift_a, C_drift_tau = _F["drift_a"], _F["drift_tau"]
 C_link_inertia_scale = _F["link_inertia_scale"]
 C_motor_inertia_scale = _F["motor_inertia_scale"]
 C_kt_scale = _F["kt_scale"]
@@ -258,14 +262,8 @@ def rhs(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, dx: np.ndarra
         tau_f, de = _transmission_warm(x, p, n, j, hint)
         thd = x[3 * n + j]
         w = thd / gamma
-        fr = friction_total(w, x[j], t, p[o + C_f_c], p[o + C_f_s], p[o + C_f_tau], p[o + C_b],
-                            p[o + C_eps_w], p[o + C_strib_f], p[o + C_strib_v],
-                            p[o + C_fc_delta], p[o + C_b_delta], p[o + C_pf_A], p[o + C_pf_k],
-                            p[o + C_pf_phi], p[o + C_drift_a], p[o + C_drift_tau])
-        cog = 0.0
-        ca = p[o + C_cog_A]
-        if ca != 0.0:
-            cog = ca * math.sin(p[o + C_cog_n] * x[n + j] + p[o + C_cog_phi])
+        fr = friction_total(w, x[j], t, p, o, o + C_EFFECTS, 1)
+        cog = cogging_torque(x[n + j], p, o + C_EFFECTS, 1)
         sc[fmv + j] = tau_m[j] + cog - fr - tau_f * (1.0 / gamma + de)
         sc[qdd + j] = tau_f  # the q rows' right-hand side is built here
         # hysteresis state: driven by the torsion rate v = theta_dot (1/gamma + e') - q_dot
@@ -351,11 +349,8 @@ def joint_friction_substeps(p: np.ndarray, j: int, h: float, lambda_dt: float) -
     speed."""
     o = HEAD + j * STRIDE
     gamma = p[o + C_gamma]
-    level = (p[o + C_f_c] + p[o + C_fc_delta] + p[o + C_f_s] + abs(p[o + C_strib_f])
-             + 2.0 * abs(p[o + C_pf_A]))
-    level *= 1.0 + max(p[o + C_drift_a], 0.0)
+    level, visc = friction_peak(p, o, o + C_EFFECTS, 1)
     im = p[o + C_I_m] * p[o + C_motor_inertia_scale]
-    visc = abs(p[o + C_b] + p[o + C_b_delta]) / gamma
     lam = (abs(level) / p[o + C_eps_w] + visc) / (gamma * im)
     m = h * lam / lambda_dt - 1e-3  # as dynamics: the reference gives 10, not 11
     if not m < 10000.0:

@@ -24,7 +24,14 @@ import numpy as np
 from mrm_cosim.plant import _index as K
 from mrm_cosim.plant._jit import FAST, HOT
 from mrm_cosim.plant.compliance import phi_inv_d
-from mrm_cosim.plant.effects import dahl_rate, dahl_substeps, dead_zone, friction_total
+from mrm_cosim.plant.effects import (
+    cogging_torque,
+    dahl_rate,
+    dahl_substeps,
+    dead_zone,
+    friction_peak,
+    friction_total,
+)
 
 N_STATE = 10
 #: floats of the compliance warm start carried between right-hand-side calls (see :func:`rhs`)
@@ -152,15 +159,10 @@ def rhs(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, dx: np.ndarra
         tau_f, _, de = transmission_warm(x, p, j, hint)
         thd = x[6 + j]
         w = thd / gamma
-        fr = friction_total(w, x[j], t, p[K.P_f_c], p[K.P_f_s], p[K.P_f_tau], p[K.P_b],
-                            p[K.P_eps_w], p[K.P_strib_f_1 + j], p[K.P_strib_v_1 + j],
-                            p[K.P_fc_delta_1 + j], p[K.P_b_delta_1 + j], p[K.P_pf_A_1 + j],
-                            p[K.P_pf_k_1 + j], p[K.P_pf_phi_1 + j], p[K.P_drift_a_1 + j],
-                            p[K.P_drift_tau_1 + j])
-        cog = 0.0
-        ca = p[K.P_cog_A_1 + j]
-        if ca != 0.0:
-            cog = ca * math.sin(p[K.P_cog_n_1 + j] * x[2 + j] + p[K.P_cog_phi_1 + j])
+        # joint j's effect fields start at P_EFFECTS + j, one stem every EFFECT_STRIDE
+        e = K.P_EFFECTS + j
+        fr = friction_total(w, x[j], t, p, K.P_gamma, e, K.EFFECT_STRIDE)
+        cog = cogging_torque(x[2 + j], p, e, K.EFFECT_STRIDE)
         fm = tau_m[j] + cog - fr - tau_f * (1.0 / gamma + de)
         if j == 0:
             tf1, fm1 = tau_f, fm
@@ -296,19 +298,17 @@ def friction_substeps(p: np.ndarray, h: float, lambda_dt: float) -> int:
 
     ``lambda = level / (eps_w gamma I_m) + b / (gamma^2 I_m)`` is the slope of the friction at
     ``w = 0`` over the motor inertia, with the largest level the friction effects can give
-    (Coulomb + Stribeck + ``stribeck`` + ``position_friction`` peak, times the drift's
-    largest factor). It is 7500 1/s for the reference, where the defaults give exactly
-    ``N_SUB`` and ``N_SUB // 2``; friction effects raise it (``fc_delta = 0.01 Nm`` made the
-    50 ms windows' errors 1e-5 rad and 7e-3 Nm at the default sub-steps).
+    (:func:`~mrm_cosim.plant.effects.friction_peak`: Coulomb + Stribeck + each friction
+    effect's peak, times the drift's largest factor). It is 7500 1/s for the reference, where
+    the defaults give exactly ``N_SUB`` and ``N_SUB // 2``; friction effects raise it
+    (``fc_delta = 0.01 Nm`` made the 50 ms windows' errors 1e-5 rad and 7e-3 Nm at the default
+    sub-steps).
     """
     gamma = p[K.P_gamma]
     lam = 0.0
     for j in range(2):
-        level = (p[K.P_f_c] + p[K.P_fc_delta_1 + j] + p[K.P_f_s] + abs(p[K.P_strib_f_1 + j])
-                 + 2.0 * abs(p[K.P_pf_A_1 + j]))
-        level *= 1.0 + max(p[K.P_drift_a_1 + j], 0.0)
+        level, visc = friction_peak(p, K.P_gamma, K.P_EFFECTS + j, K.EFFECT_STRIDE)
         im = p[K.P_I_m] * p[K.P_motor_inertia_scale_1 + j]
-        visc = abs(p[K.P_b] + p[K.P_b_delta_1 + j]) / gamma
         lam = max(lam, (abs(level) / p[K.P_eps_w] + visc) / (gamma * im))
     m = h * lam / lambda_dt - 1e-3  # the reference (viscous part 1e-5 of it) gives 10, not 11
     if not m < 10000.0:
