@@ -14,14 +14,22 @@ from concurrent.futures import ProcessPoolExecutor
 from mrm_cosim.diagnosis.diagnose import diagnose
 from mrm_cosim.diagnosis.synth import synthesize
 from mrm_cosim.params import EFFECT_NAMES
+from mrm_cosim.plant.effects import BY_NAME, EFFECTS
 
 AMPLITUDES = {"small": 0.5, "medium": 1.0, "large": 2.0}
-WRONG = {  # a physically different effect to try with improve
+WRONG = {  # a physically different effect to try with improve (see wrong_effect)
     "hysteresis": "cogging", "backlash": "cogging", "kinematic_error": "payload",
     "stiffness": "cogging", "cogging": "payload", "stribeck": "payload",
     "coulomb_viscous": "payload", "position_friction": "payload", "friction_drift": "payload",
     "payload": "cogging", "inertia": "cogging", "torque_constant": "backlash",
 }
+
+
+def wrong_effect(effect: str) -> str:
+    """The effect of :data:`WRONG`, or for an effect added since, the first of another kind
+    (``plant/effects.py``)."""
+    return WRONG.get(effect) or next(e.name for e in EFFECTS
+                                     if e.kind != BY_NAME[effect].kind)
 
 
 def one(job):
@@ -38,7 +46,7 @@ def one(job):
         from mrm_cosim.diagnosis.improve import improve
 
         out["right"] = improve(data, [effect])["reduction"]
-        out["wrong"] = improve(data, [WRONG[effect]])["reduction"]
+        out["wrong"] = improve(data, [wrong_effect(effect)])["reduction"]
     return out
 
 

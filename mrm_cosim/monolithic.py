@@ -7,9 +7,8 @@ own signals at ``t_k``; the plant holds ``tau_cmd_(k - d)`` over ``[t_k, t_k+1]`
 ``d = delay_samples`` (``d = 0``: the computation is taken as instantaneous; a Jacobi
 co-simulation adds ``d >= 1``).
 
-Estimator: ``mrm_cosim.estimator`` (docs/model.md section 6) when it is installed, selected by
-``estimator_method``; otherwise (or with ``estimator_method = 0``) the stand-in
-:class:`StandInEstimator`, eq. (13) followed by a first-order low-pass.
+Estimator: ``mrm_cosim.estimator`` (docs/model.md section 6), selected by ``estimator_method``
+(its ``METHODS``: 0 unfiltered eq. (13) ... 5 RARKF on the kinematic-error-compensated torsion).
 """
 
 from __future__ import annotations
@@ -27,29 +26,12 @@ from mrm_cosim.controller import (
     ControllerParams,
     JointController,
 )
+from mrm_cosim.estimator import EstimatorParams, TorqueEstimator
 from mrm_cosim.params import ArmParams, Effects, ParameterError
-from mrm_cosim.plant.compliance import phi_inv
 from mrm_cosim.plant.dynamics import N_SUB
 from mrm_cosim.plant.model import initial_state
 from mrm_cosim.plant.stepper import PlantStepper
 from mrm_cosim.trajectory import SinusoidTrajectory, TrajectoryParams
-
-
-class StandInEstimator:
-    """Eq. (13) on the encoders, ``tau_meas = phi^-1(theta_meas / gamma - q_meas)``, then a
-    first-order low-pass at ``f_c`` Hz. Same call as the project's estimator:
-    ``step(theta_meas, q_meas, current) -> (tau_hat, tau_meas, robust_mode)``."""
-
-    def __init__(self, arm: ArmParams, f_c: float = 50.0) -> None:
-        self.arm = arm
-        self.a = -math.expm1(-2.0 * math.pi * f_c * arm.h_s)
-        self.x: float | None = None
-
-    def step(self, theta_meas: float, q_meas: float, current: float) -> tuple[float, float, bool]:
-        a = self.arm
-        y = float(phi_inv(theta_meas / a.gamma - q_meas, a.gamma, a.k_f0, a.c_f, a.k_w0, a.c_w))
-        self.x = y if self.x is None else self.x + self.a * (y - self.x)
-        return self.x, y, False
 
 
 def nominal_arm(arm: ArmParams, model_error: dict[str, float] | None) -> ArmParams:
@@ -108,16 +90,11 @@ def controller_params_for(
     return replace(base, joint=joint, **nominal, **changes).validate()
 
 
-def make_estimator(method: int, arm: ArmParams, joint: int) -> Any:
-    """The torque estimator of one joint: the project's (docs/model.md section 6) if
-    installed, else the stand-in. ``method = 0`` forces the stand-in."""
-    if method:
-        try:
-            from mrm_cosim.estimator import EstimatorParams, TorqueEstimator
-        except ImportError:  # the estimator package is not installed: stand-in
-            return StandInEstimator(arm)
-        return TorqueEstimator(EstimatorParams.from_arm(arm, method=int(method)))
-    return StandInEstimator(arm)
+def make_estimator(method: int, arm: ArmParams, joint: int) -> TorqueEstimator:
+    """The torque estimator of joint ``joint`` (docs/model.md section 6) with ``arm``'s
+    nominal model; ``method`` is one of ``mrm_cosim.estimator``'s ``METHODS`` (ParameterError
+    otherwise). Both joints share one module, so ``joint`` does not change it."""
+    return TorqueEstimator(EstimatorParams.from_arm(arm, method=int(method)))
 
 
 def run_closed_loop(
@@ -144,8 +121,8 @@ def run_closed_loop(
     trajectory
         Reference (default: the paper's 0.5 rad sinusoids, see :mod:`mrm_cosim.trajectory`).
     estimator_method
-        Method number of ``mrm_cosim.estimator`` (4 RARKF, ...); 0 or a missing package: the
-        stand-in :class:`StandInEstimator`.
+        Method number of ``mrm_cosim.estimator`` (0 unfiltered, 1 low-pass, 2 Kalman,
+        3 AREKF, 4 RARKF, 5 RARKF with the kinematic error compensated).
     controller_kind
         ``"robust"`` (paper's law (41)) or ``"pd"`` (baseline on ``theta / gamma``).
     feedback
