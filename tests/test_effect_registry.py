@@ -200,7 +200,15 @@ def test_start_values_read_coefficients_their_candidate_makes(name, context):
 
 
 def test_the_vocabulary_documents_every_effect():
+    """docs/measurements.md section 4 is the one table of the vocabulary: a row per effect
+    naming its parameters; the module docstring of plant/effects.py defines each."""
     doc = (ROOT / "docs" / "measurements.md").read_text()
-    for n in NAMES:
-        assert f"`{n}`" in doc, n
-        assert f"\n{n} -- " in effects.__doc__, n
+    rows = {line.split("|")[1].strip().strip("`"): line for line in doc.splitlines()
+            if line.startswith("| `")}
+    assert set(NAMES) | {"none"} <= set(rows)
+    for e in EFFECTS:
+        for stem in e.stems:
+            assert f"`{stem}`" in rows[e.name].split("|")[5], (e.name, stem)
+        assert f"\n{e.name} -- " in effects.__doc__, e.name
+    model = (ROOT / "docs" / "model.md").read_text()
+    assert not any(f"| `{n}` |" in model for n in NAMES)  # no second table
