@@ -91,21 +91,33 @@ def test_terms_and_floors_name_plant_kernels():
 
 @pytest.mark.parametrize("name", [e.name for e in EFFECTS if e.kind == "friction"])
 def test_friction_effects_reach_the_friction_law_and_its_floor(name):
-    """A friction effect at its synthetic level changes ``friction_total`` and does not make
-    the friction pole of ``friction_peak`` slower (it would lower the integrator floor)."""
-    vals, _ = synth.effect_values(name)
-    p0, p1 = pack(ArmParams()), pack(ArmParams(), Effects(**vals))
+    """A friction effect at its synthetic level changes ``friction_total``, and the peak level
+    of ``friction_peak``, from which the integrator floors the friction pole, bounds the law's
+    slope at zero speed at every position and time (an effect left out of ``friction_peak``
+    would let the sub-steps fall short silently)."""
     m, e, s = K.P_gamma, K.P_EFFECTS, K.EFFECT_STRIDE
+    eps_w = ArmParams().eps_w
     rng = np.random.default_rng(3)
-    moved = False
-    for w, q, t in zip(rng.uniform(-0.2, 0.2, 50), rng.uniform(-1, 1, 50),
-                       rng.uniform(0, 30, 50), strict=True):
-        moved |= effects.friction_total(w, q, t, p1, m, e, s) != effects.friction_total(
-            w, q, t, p0, m, e, s)
-    assert moved
-    lv0, vi0 = effects.friction_peak(p0, m, e, s)
-    lv1, vi1 = effects.friction_peak(p1, m, e, s)
-    assert lv1 / ArmParams().eps_w + vi1 >= lv0 / ArmParams().eps_w + vi0
+    qs, ts = rng.uniform(-3, 3, 200), rng.uniform(0, 100, 200)
+    for amplitude in (1.0, 3.0):
+        vals, _ = synth.effect_values(name, amplitude)
+        p0, p1 = pack(ArmParams()), pack(ArmParams(), Effects(**vals))
+        moved = False
+        for w, q, t in zip(rng.uniform(-0.2, 0.2, 50), qs, ts, strict=False):
+            moved |= effects.friction_total(w, q, t, p1, m, e, s) != effects.friction_total(
+                w, q, t, p0, m, e, s)
+        assert moved
+        level, visc = effects.friction_peak(p1, m, e, s)
+        # the slope on w is level / eps_w + (b + b_delta); friction_peak's viscous part is
+        # that over gamma (dynamics.friction_substeps divides by gamma once more: a viscous
+        # pole too slow by gamma, 1e-3 of the reference's, kept so that its floors stay 10/5)
+        bound = abs(level) / eps_w + visc * ArmParams().gamma
+        dw = 1e-4 * eps_w
+        for q, t in zip(qs, ts, strict=True):
+            f0 = effects.friction_total(0.0, q, t, p1, m, e, s)
+            for side in (-dw, dw):  # one-sided: a term may have a kink at zero speed
+                slope = (effects.friction_total(side, q, t, p1, m, e, s) - f0) / side
+                assert slope <= bound * (1 + 1e-3), (name, q, t, slope, bound)
     src = inspect.getsource(effects.friction_total.py_func)
     assert any(f"E_{p.stem}" in src for p in BY_NAME[name].params), name
 
