@@ -27,8 +27,10 @@ MEDIUM: dict[str, dict[str, float]] = {
     e.name: {p.stem: p.level.value for p in e.params if p.level is not None} for e in EFFECTS}
 
 
-def effect_values(effect: str, amplitude: float = 1.0) -> tuple[dict[str, float], float]:
-    """Effects fields (both joints) and payload mass for ``effect`` at ``amplitude``."""
+def effect_values(effect: str, amplitude: float = 1.0, n: int = 2
+                  ) -> tuple[dict[str, float], float]:
+    """Effect fields ``{stem}_{i}`` (every joint i = 1..n, the same level) and payload mass for
+    ``effect`` at ``amplitude``."""
     if effect != "none" and effect not in EFFECT_NAMES:
         raise ValueError(f"unknown effect {effect!r}; known: none, {', '.join(EFFECT_NAMES)}")
     if not (math.isfinite(amplitude) and amplitude > 0):
@@ -48,7 +50,7 @@ def effect_values(effect: str, amplitude: float = 1.0) -> tuple[dict[str, float]
         if p.arm_field:
             m_p = val
             continue
-        for j in (1, 2):
+        for j in range(1, n + 1):
             fields[f"{p.stem}_{j}"] = val
     return fields, m_p
 
