@@ -410,7 +410,7 @@ def cogging_torque(theta: float, p, e: int, s: int) -> float:
     return ca * math.sin(p[e + s * E_cog_n] * theta + p[e + s * E_cog_phi])
 
 
-@nb.njit(**HOT)
+@nb.njit(inline="always", **HOT)
 def friction_total(w: float, q: float, t: float, p, m: int, e: int, s: int) -> float:
     """Friction (35) of docs/model.md section 3 with the friction effects (Nm, motor shaft).
 
@@ -418,9 +418,10 @@ def friction_total(w: float, q: float, t: float, p, m: int, e: int, s: int) -> f
     fields follow in the order of :data:`MODULE_HEAD`), ``e`` that of the joint's first effect
     field and ``s`` the stride between its effect stems (offsets ``E_<stem>``). A friction
     effect passes its parameters to :func:`friction_law` and adds its peak to
-    :func:`friction_peak`. (Reading them here and computing on scalars keeps the plant's
-    rounding bit for bit what it was with 17 positional floats: reading ``p`` inside the law
-    let LLVM's fast-math reassociate differently, 1e-15 apart.)
+    :func:`friction_peak`. (Reading them here, computing on scalars and inlining this
+    function in numba's IR keep the plant bit for bit what it was with 17 positional floats,
+    and the chain as fast: reading ``p`` inside the law let LLVM's fast-math reassociate
+    differently, 1e-15 apart, and without the inlining the 3-joint chain took 5 % longer.)
     """
     return friction_law(w, q, t, p[m + M_f_c], p[m + M_f_s], p[m + M_f_tau], p[m + M_b],
                         p[m + M_eps_w], p[e + s * E_strib_f], p[e + s * E_strib_v],
