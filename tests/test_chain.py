@@ -46,7 +46,14 @@ SIX = [BIG, BIG, MID, MID, WRIST, WRIST]
 def test_reference_arm_equals_the_stored_run_of_todays_2dof_plant(case):
     """Closed-loop runs of the 2-DOF kernels, stored (tests/data/README.md): every state
     component within 1e-12 (SI units), relative to its range where that exceeds 1 (|x| peaks:
-    0.4 rad, 40 rad, 2.6 rad/s, 260 rad/s, 0.1 N.m)."""
+    0.4 rad, 40 rad, 2.6 rad/s, 260 rad/s, 0.1 N.m).
+
+    ``effects`` differs per joint in its friction, so its friction floors differ: the chain
+    takes only the floors of the joints near zero speed (``chain.step_ws``), the 2-DOF plant the
+    larger of both, and the two runs differ by the integrator's error, not by 1e-12 (4.6e-7 of
+    the Dahl state's 0.1 N.m scale measured, 5e-8 elsewhere). That case is held to 2e-6, the
+    convergence bound of docs/integrator.md in rad; its plant terms are compared exactly by
+    :func:`test_right_hand_side_with_effects_equals_todays_2dof_plant`."""
     stored = twodof_run.load()[case]
     arm_p, eff, samples = twodof_run.cases()[case]
     arm = Arm.from_params(arm_p, eff)
@@ -61,9 +68,34 @@ def test_reference_arm_equals_the_stored_run_of_todays_2dof_plant(case):
     assert got.shape == stored.shape and np.all(np.isfinite(stored))
     scale = np.maximum(np.abs(stored).max(axis=0), 1.0)
     err = np.abs(got - stored).max(axis=0) / scale
-    assert np.all(err <= 1e-12), err
+    assert np.all(err <= (2e-6 if case == "effects" else 1e-12)), err
     if case == "effects":  # the Dahl state of joint 1 is on
         assert np.abs(stored[:, 8]).max() > 0.05
+
+
+def test_right_hand_side_with_effects_equals_todays_2dof_plant():
+    """Along the stored ``effects`` run (nine effects, different per joint), the chain's
+    ``dx/dt`` equals the 2-DOF plant's to 1e-12 relative to each component's range (at least
+    1): every effect's plant term is today's, whatever the sub-steps."""
+    stored = twodof_run.load()["effects"]
+    arm_p, eff, _ = twodof_run.cases()["effects"]
+    arm = Arm.from_params(arm_p, eff)
+    p, p2 = chain.pack(arm), pack_2dof(arm_p, eff)
+    ws, tm = chain.work_space(2), np.empty(2)
+    got, want = [], []
+    for k in range(0, len(stored), 7):
+        x = stored[k].copy()
+        chain.motor_torque_into(twodof_run.command(k * arm.h_s, x, 2), p, tm)
+        dx, dx2 = np.empty(10), np.empty(10)
+        chain.rhs(k * arm.h_s, x, tm, p, dx, np.zeros(8), ws[5])
+        d2.rhs(k * arm.h_s, x, tm.copy(), p2, dx2, np.zeros(8))
+        got.append(dx)
+        want.append(dx2)
+    got, want = np.array(got), np.array(want)
+    assert np.all(np.isfinite(want)) and np.abs(want[:, 8]).max() > 0.0  # the Dahl rate is on
+    scale = np.maximum(np.abs(want).max(axis=0), 1.0)
+    err = np.abs(got - want).max(axis=0) / scale
+    assert np.all(err <= 1e-12), err
 
 
 def test_open_loop_simulate_equals_todays_simulate_over_a_short_record(reference):
@@ -256,3 +288,21 @@ def test_stiffness_floor_holds_per_joint():
         w = math.sqrt(k * (1 / (jt.I_m * jt.gamma**2) + 1 / mjj))
         assert counts[-1] >= math.ceil(h * w / d2.OMEGA_DT)
     assert counts[1] > counts[0]
+
+
+def test_friction_floor_is_taken_only_from_the_joints_near_zero_speed():
+    """A friction excess on joint 2 raises the sub-steps of a sample in which joint 2 reverses,
+    not of one in which only joint 1 does (its pole is fast only near its own zero speed)."""
+    h = 1e-3
+    arm = _arm([BIG, BIG], fc_delta=0.0).with_joint(1, fc_delta=0.01)
+    p = chain.pack(arm)
+    floors = [chain.joint_friction_substeps(p, j, h, d2.LAMBDA_DT_CROSS) for j in (0, 1)]
+    assert floors[0] == d2.N_SUB < floors[1]
+    counts = []
+    for still in (0, 1):  # the joint whose motor is at rest (reverses); the other spins
+        x = chain.initial_state(2)
+        x[6 + (1 - still)] = 500.0  # rad/s, far from zero speed
+        hint, ws = np.zeros(8), chain.work_space(2)
+        counts.append(chain.step_ws(0.0, x, np.zeros(2), p, h, d2.N_SUB, d2.N_COARSE, hint,
+                                    ws))
+    assert counts == floors

@@ -403,17 +403,19 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
             n_sub: int, n_coarse: int, hint: np.ndarray, ws: np.ndarray) -> int:
     """Advance one sample period; returns the RK4 sub-steps taken. The count is chosen as in
     ``dynamics.step_ws`` (docs/integrator.md) over every joint: if any motor's extrapolated
-    speed changes sign, ``n_sub`` and at least the largest friction floor of the joints
-    (:func:`friction_substeps` at ``LAMBDA_DT_CROSS``); else if one only comes within
-    ``10 eps_w gamma`` of zero (its module's), ``n_sub // 2`` and at least the floor at
-    ``LAMBDA_DT_STICK``; else ``n_coarse``; never below the stiffness floor of any joint.
-    ``n_coarse = 0`` takes ``n_sub`` everywhere (still raised by the stiffness floor).
+    speed changes sign, ``n_sub`` and at least the friction floor of each joint that reverses
+    (:func:`joint_friction_substeps` at ``LAMBDA_DT_CROSS``) and of each that sticks; else if
+    one only comes within ``10 eps_w gamma`` of zero (its module's), ``n_sub // 2`` and at least
+    the floor at ``LAMBDA_DT_STICK`` of each such joint; else ``n_coarse``; never below the
+    stiffness floor of any joint. ``n_coarse = 0`` takes ``n_sub`` everywhere (still raised by
+    the stiffness floor).
 
-    The friction floor is the largest of all joints, as ``dynamics`` takes it, although a
-    joint's friction pole is fast only near its own zero speed: taking only the floors of the
-    joints that reverse or stick would cut the 6-joint benchmark arm's mean sub-steps per
-    sample from 14.6 to 11.2 (``benchmarks/arm_plant_speed.py``), but it would no longer equal
-    today's 2-DOF plant when the joints' friction differs (the stored ``effects`` run).
+    The friction floors are those of the joints near zero speed only, since a joint's friction
+    pole is fast only there (``dynamics`` takes the larger of both joints'): on
+    ``arm_plant_speed.py``'s 6-joint arm this cuts the mean sub-steps per sample from 16.0 to
+    12.0. For modules of equal friction the count is ``dynamics``'s, sample for sample; with
+    different friction (the stored ``effects`` run) the runs differ by the integrator's error
+    (``tests/test_chain.py``, docs/integrator.md).
     """
     n = int(p[P_N])
     k1 = ws[0]
@@ -422,18 +424,21 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
     if 0 < n_coarse < n_sub:
         smooth = True
         cross = False
+        floor = 0  # the friction floors of the joints near zero speed, each at its own level
         for j in range(n):
             o = HEAD + j * STRIDE
             w0 = x[3 * n + j]
             w1 = w0 + 1.5 * k1[3 * n + j] * h
             if w0 * w1 <= 0.0:
                 cross = True
+                floor = max(floor, joint_friction_substeps(p, j, h, LAMBDA_DT_CROSS))
             elif min(abs(w0), abs(w1)) <= 10.0 * p[o + C_eps_w] * p[o + C_gamma]:
                 smooth = False
+                floor = max(floor, joint_friction_substeps(p, j, h, LAMBDA_DT_STICK))
         if cross:
-            m = max(n_sub, friction_substeps(p, h, LAMBDA_DT_CROSS))
+            m = max(n_sub, floor)
         elif not smooth:
-            m = max(n_coarse, n_sub // 2, friction_substeps(p, h, LAMBDA_DT_STICK))
+            m = max(n_coarse, n_sub // 2, floor)
         else:
             m = n_coarse
     f = stiff_substeps(p, hint, h)
