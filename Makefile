@@ -33,6 +33,7 @@ lint: setup  ## ruff over the code, tests and benchmarks
 bench: setup  ## speed and accuracy figures (not part of the tests; about an hour)
 	$(PY) benchmarks/plant_speed.py
 	$(PY) benchmarks/convergence.py
+	$(PY) benchmarks/arm_convergence.py
 	$(PY) benchmarks/estimator_accuracy.py --closed-loop 80 --fmu-timing
 	$(PY) benchmarks/estimator_crossval.py --jobs 2
 	$(PY) benchmarks/tracking.py
