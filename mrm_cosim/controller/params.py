@@ -119,12 +119,14 @@ class ControllerParams:
     # --- signal conditioning ---
     # f_tau_lp: the fed-back torque's lag at the trajectory's frequency costs tracking (it enters
     # tau_lp / gamma and the torsion correction phi(tau_lp)); its noise and the loop's margin
-    # limit it. Paper run, 20 s, link RMS / max after 2 s (rad), data-sheet RARKF of issue 12:
-    # 3 Hz 1.29e-4 / 2.77e-4 (joint 1), 7.81e-5 / 1.47e-4 (joint 2); 4 Hz 1.10e-4 / 2.59e-4,
-    # 7.76e-5 / 1.56e-4; 5 Hz max 3.46e-4 (joint 1); 6 Hz a limit cycle (3.5e-3 RMS). 4 Hz is
-    # the best of these, 1.5x below the limit cycle
+    # limit it. Paper run (benchmarks/paper_experiment.py, 80 s), link RMS / max after 2 s
+    # (rad), joints 1 and 2, data-sheet RARKF of issue 12: 3 Hz 1.29e-4 / 2.77e-4, 7.73e-5 /
+    # 1.47e-4; 3.5 Hz 1.17e-4 / 2.56e-4, 7.69e-5 / 1.52e-4; 4 Hz 1.10e-4 / 2.59e-4, 7.68e-5 /
+    # 1.56e-4; 5 Hz max 3.46e-4 (joint 1); 6 Hz a limit cycle. The margin matters more than the
+    # last 6 %: at 4 Hz the 3-joint arm of benchmarks/arm_closed_loop.py (shoulder load ratio
+    # 4.8, docs/arm_file.md) oscillates (5.9e-3 rad), at 3.5 Hz it tracks within 2.5e-4 rad
     f_tau_lp: float = param(
-        4.0, "Hz", "first-order low-pass of the fed-back torque tau_hat", **_POS
+        3.5, "Hz", "first-order low-pass of the fed-back torque tau_hat", **_POS
     )
     f_v: float = param(300.0, "Hz", "first-order low-pass of the differentiated angles", **_POS)
     tau_max: float = param(_ARM.tau_max, "N.m", "output clip (motor torque limit)", **_POS)
