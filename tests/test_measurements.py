@@ -11,6 +11,7 @@ import math
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,8 +29,10 @@ from mrm_cosim.measurements.io import (
     _scan,
     extra_columns,
     load_measurements,
+    required_columns,
 )
 
+_EXAMPLE_3JOINT = Path(__file__).parents[1] / "mrm_cosim" / "data" / "arms" / "example_3joint.toml"
 N = 6  # data rows of the small file: lines 2..7
 H = 1e-3
 
@@ -182,6 +185,72 @@ def test_missing_required_column(tmp_path):
     rows = [[v for j, v in enumerate(r) if j != 4] for r in small_rows()]  # drop tau_cmd_2
     msg = refused(write(tmp_path, text_of(rows)), "line 1", "missing required column tau_cmd_2")
     assert re.search(r"\btau_cmd_2\b", msg)
+
+
+def _joint_file(tmp_path, names, name="n.csv"):
+    rows = [list(names)] + [[repr(k * H)] + ["0.5"] * (len(names) - 1) for k in range(N)]
+    return write(tmp_path, text_of(rows), name)
+
+
+def test_joint_count_is_inferred_from_the_header(tmp_path):
+    """A file with columns _1.._3 is a 3-joint file; one with _1 only a 1-joint file."""
+    from mrm_cosim.arm import load_arm
+
+    arm3 = load_arm(_EXAMPLE_3JOINT)
+    for n in (1, 3, 7):
+        names = list(required_columns(n)) + ["tau_sensor_1", "note"]
+        d = load_measurements(_joint_file(tmp_path, names))
+        assert list(d) == names[:-1]
+    d = load_measurements(_joint_file(tmp_path, required_columns(3)), arm=arm3)
+    assert {f"q_meas_{i}" for i in (1, 2, 3)} <= set(d)
+    assert extra_columns(_joint_file(tmp_path, list(required_columns(3)) + ["x"])) == ["x"]
+
+
+@pytest.mark.parametrize("drop, what", [
+    ("q_meas_3", "missing required column q_meas_3"),
+    ("current_2", "missing required column current_2"),  # not contiguous: joint 2 incomplete
+])
+def test_every_joint_needs_every_required_column(tmp_path, drop, what):
+    names = [c for c in required_columns(3) if c != drop]
+    hint = r" \(the file has columns for joints 1\.\.3\)$"
+    with pytest.raises(MeasurementError, match=rf"n\.csv: line 1 \(header\): {what}{hint}"):
+        load_measurements(_joint_file(tmp_path, names))
+
+
+def test_joint_count_is_checked_against_the_arm(tmp_path):
+    from mrm_cosim.arm import load_arm
+    from mrm_cosim.params import ArmParams
+
+    three = _joint_file(tmp_path, required_columns(3), "three.csv")
+    with pytest.raises(MeasurementError, match=r"three\.csv: line 1 \(header\): column "
+                                               r"'q_ref_3' is for joint 3, but the arm has 2 "
+                                               r"joints"):
+        load_measurements(three, arm=ArmParams())
+    two = _joint_file(tmp_path, required_columns(2), "two.csv")
+    with pytest.raises(MeasurementError, match=r"two\.csv: line 1 \(header\): missing "
+                                               r"required columns q_ref_3, tau_cmd_3, "
+                                               r"current_3, theta_meas_3, q_meas_3$"):
+        load_measurements(two, arm=load_arm(_EXAMPLE_3JOINT))
+    eight = _joint_file(tmp_path, required_columns(8), "eight.csv")
+    with pytest.raises(MeasurementError, match=r"column 'q_ref_8' is for joint 8; an arm has "
+                                               r"at most 7 joints"):
+        load_measurements(eight)
+
+
+def test_bounds_follow_each_joints_module(tmp_path):
+    """Joint 3 of the example arm is a wrist module (tau_max 0.05 Nm): a torque command of
+    6 Nm is beyond 100 x its tau_max, though within the reference module's bound."""
+    from mrm_cosim.arm import load_arm
+
+    names = list(required_columns(3))
+    rows = [names] + [[repr(k * H)] + ["0.5"] * (len(names) - 1) for k in range(N)]
+    rows[3][names.index("tau_cmd_3")] = "6.0"
+    rows[3][names.index("tau_cmd_1")] = "6.0"
+    p = write(tmp_path, text_of(rows), "w.csv")
+    with pytest.raises(MeasurementError, match=r"w\.csv: line 4, column tau_cmd_3: 6\.0 N\.m is "
+                                               r"beyond what the arm can produce"):
+        load_measurements(p, arm=load_arm(_EXAMPLE_3JOINT))
+    assert load_measurements(p)["tau_cmd_3"][2] == 6.0
 
 
 def test_semicolon_file_gets_a_delimiter_hint(tmp_path):

@@ -39,11 +39,29 @@ from pathlib import Path
 
 import numpy as np
 
-REQUIRED: tuple[str, ...] = (
-    "time", "q_ref_1", "q_ref_2", "tau_cmd_1", "tau_cmd_2", "current_1", "current_2",
-    "theta_meas_1", "theta_meas_2", "q_meas_1", "q_meas_2",
-)
-OPTIONAL: tuple[str, ...] = ("tau_sensor_1", "tau_sensor_2")
+#: stems of the columns every joint i needs (``q_ref_i``, ...) and of the optional ones
+REQUIRED_STEMS: tuple[str, ...] = ("q_ref", "tau_cmd", "current", "theta_meas", "q_meas")
+OPTIONAL_STEMS: tuple[str, ...] = ("tau_sensor",)
+#: a column of joint i: one of the stems above, then ``_i`` (i = 1, 2, ...)
+_JOINT_COLUMN = re.compile(r"(" + "|".join(REQUIRED_STEMS + OPTIONAL_STEMS) + r")_([1-9][0-9]*)")
+#: the most joints a file may describe (as an arm file, mrm_cosim.arm.MAX_JOINTS)
+MAX_FILE_JOINTS = 7
+
+
+def required_columns(n: int) -> tuple[str, ...]:
+    """The required columns of an ``n``-joint file, in the order ``synth`` writes them:
+    ``time``, then each stem of :data:`REQUIRED_STEMS` for joints 1..n."""
+    return ("time",) + tuple(f"{s}_{i}" for s in REQUIRED_STEMS for i in range(1, n + 1))
+
+
+def optional_columns(n: int) -> tuple[str, ...]:
+    """The optional columns of an ``n``-joint file (joint torque sensors)."""
+    return tuple(f"{s}_{i}" for s in OPTIONAL_STEMS for i in range(1, n + 1))
+
+
+#: the columns of a file of the reference 2-DOF arm
+REQUIRED: tuple[str, ...] = required_columns(2)
+OPTIONAL: tuple[str, ...] = optional_columns(2)
 #: relative tolerance on the sample period: every ``time[k+1] - time[k]`` must be within
 #: ``PERIOD_RTOL`` of the file's mean period (files print time with ~10 significant digits)
 PERIOD_RTOL = 1e-6
@@ -119,8 +137,28 @@ def _blank(rec: list[str]) -> bool:
     return not any(f.strip() for f in rec)
 
 
-def _header(text: str, path: Path) -> list[str]:
-    """The checked header (line 1), names stripped of surrounding blanks."""
+def file_joints(header: list[str]) -> int:
+    """The joint count a header describes: the highest ``i`` of its joint columns
+    (``q_ref_i``, ..., ``tau_sensor_i``), 0 when it has none."""
+    idx = [int(m.group(2)) for m in map(_JOINT_COLUMN.fullmatch, header) if m]
+    return max(idx, default=0)
+
+
+def _arm_joints(arm) -> int | None:
+    """Joints of the arm a file is checked against: an :class:`mrm_cosim.arm.Arm`'s ``n``,
+    2 for :class:`mrm_cosim.params.ArmParams`, None (any count) for no arm."""
+    if arm is None:
+        return None
+    return int(getattr(arm, "n", 2))
+
+
+def _header(text: str, path: Path, n_arm: int | None = None) -> list[str]:
+    """The checked header (line 1), names stripped of surrounding blanks.
+
+    The file's joint count N is the highest ``i`` of its joint columns; every required column
+    of joints 1..N must be there (and of joints 1..``n_arm`` when an arm is given, which must
+    not have fewer joints than the file).
+    """
     p = _name(path)
     if not text.strip():
         raise MeasurementError(f"{p}: empty file, expected a header row starting with time")
@@ -132,7 +170,20 @@ def _header(text: str, path: Path) -> list[str]:
     if _blank(rec):
         raise MeasurementError(f"{p}: line 1 is empty, expected the header row (time,...)")
     header = [h.strip() for h in rec]
-    missing = [c for c in REQUIRED if c not in header]
+    n_file = file_joints(header)
+    if n_file > MAX_FILE_JOINTS:
+        col = next(h for h in header if (m := _JOINT_COLUMN.fullmatch(h))
+                   and int(m.group(2)) == n_file)
+        raise MeasurementError(f"{p}: line 1 (header): column {_show(col)} is for joint "
+                               f"{n_file}; an arm has at most {MAX_FILE_JOINTS} joints")
+    if n_arm is not None and n_file > n_arm:
+        col = next(h for h in header if (m := _JOINT_COLUMN.fullmatch(h))
+                   and int(m.group(2)) == n_file)
+        raise MeasurementError(f"{p}: line 1 (header): column {_show(col)} is for joint "
+                               f"{n_file}, but the arm has {n_arm} joint"
+                               f"{'s' if n_arm != 1 else ''} (columns _1.._{n_arm})")
+    n = max(n_file, n_arm or 0, 1)
+    missing = [c for c in required_columns(n) if c not in header]
     if missing:
         msg = (f"{p}: line 1 (header): missing required column{'s' if len(missing) > 1 else ''} "
                + ", ".join(missing))
@@ -147,6 +198,8 @@ def _header(text: str, path: Path) -> list[str]:
             near = [folded[c] for c in missing if c in folded]
             if near:
                 msg += f" (found {_show(near[0])}: names are case-sensitive)"
+            elif n_arm is None and n_file > 1:
+                msg += f" (the file has columns for joints 1..{n_file})"
         raise MeasurementError(msg)
     if header[0] != "time":
         raise MeasurementError(f"{p}: line 1 (header): the first column must be time, found "
@@ -279,28 +332,39 @@ def _time_problem(t: np.ndarray) -> tuple[int, str] | None:
     return None
 
 
-def physical_limits(arm=None) -> dict[str, tuple[float, str, str]]:
-    """Column stem -> (largest magnitude a file may hold, unit, where the bound comes from).
+def physical_limits(arm=None, n: int | None = None) -> dict[str, tuple[float, str, str]]:
+    """Column -> (largest magnitude a file may hold, unit, where the bound comes from).
 
     Parameters
     ----------
-    arm : mrm_cosim.params.ArmParams, optional
+    arm : mrm_cosim.arm.Arm or mrm_cosim.params.ArmParams, optional
         The arm the file is compared with (default: the reference arm); the current and
-        torque bounds scale with its ``tau_max``, ``K_t`` and ``gamma``.
+        torque bounds of joint i scale with its module's ``tau_max``, ``K_t`` and ``gamma``.
+    n : int, optional
+        Joints of the file (default: the arm's); without an arm every joint is the
+        reference module.
     """
     from mrm_cosim.params import ArmParams
 
-    a = ArmParams() if arm is None else arm
+    if arm is not None and hasattr(arm, "joints"):
+        modules = list(arm.joints)
+    else:
+        modules = [ArmParams() if arm is None else arm] * (2 if n is None else n)
+    n = len(modules) if n is None else n
     f = RANGE_FACTOR
-    return {
-        "q_ref": (LINK_ANGLE_MAX, "rad", "a link angle"),
-        "q_meas": (LINK_ANGLE_MAX, "rad", "a link angle"),
-        "theta_meas": (LINK_ANGLE_MAX * a.gamma, "rad",
-                       f"a motor angle: gamma x {LINK_ANGLE_MAX:g} rad"),
-        "current": (f * a.tau_max / a.K_t, "A", f"{f:g} x tau_max / K_t"),
-        "tau_cmd": (f * a.tau_max, "N.m", f"{f:g} x tau_max"),
-        "tau_sensor": (f * a.tau_max * a.gamma, "N.m", f"{f:g} x gamma x tau_max"),
-    }
+    out: dict[str, tuple[float, str, str]] = {}
+    for i in range(1, n + 1):
+        a = modules[min(i, len(modules)) - 1]
+        out.update({
+            f"q_ref_{i}": (LINK_ANGLE_MAX, "rad", "a link angle"),
+            f"q_meas_{i}": (LINK_ANGLE_MAX, "rad", "a link angle"),
+            f"theta_meas_{i}": (LINK_ANGLE_MAX * a.gamma, "rad",
+                                f"a motor angle: gamma x {LINK_ANGLE_MAX:g} rad"),
+            f"current_{i}": (f * a.tau_max / a.K_t, "A", f"{f:g} x tau_max / K_t"),
+            f"tau_cmd_{i}": (f * a.tau_max, "N.m", f"{f:g} x tau_max"),
+            f"tau_sensor_{i}": (f * a.tau_max * a.gamma, "N.m", f"{f:g} x gamma x tau_max"),
+        })
+    return out
 
 
 def _absurd(cols: dict[str, np.ndarray], limits: dict) -> tuple[int, str, str] | None:
@@ -308,10 +372,10 @@ def _absurd(cols: dict[str, np.ndarray], limits: dict) -> tuple[int, str, str] |
     bound, or None."""
     first = None
     for name, arr in cols.items():
-        stem = name.rsplit("_", 1)[0]
-        if stem not in limits:
+        if name not in limits:
             continue
-        bound, unit, why = limits[stem]
+        stem = name.rsplit("_", 1)[0]
+        bound, unit, why = limits[name]
         bad = np.flatnonzero(~(np.abs(arr) <= bound))
         if bad.size and (first is None or bad[0] < first[0]):
             k = int(bad[0])
@@ -323,20 +387,26 @@ def _absurd(cols: dict[str, np.ndarray], limits: dict) -> tuple[int, str, str] |
 def load_measurements(path: str | Path, *, arm=None) -> dict[str, np.ndarray]:
     """Read and validate a measurement file; returns column name -> float array.
 
+    The file's joint count N is the highest ``i`` of its joint columns (``q_ref_i``, ...):
+    every required column of joints 1..N must be there (docs/measurements.md section 1).
+    With ``arm`` (an :class:`mrm_cosim.arm.Arm` of n joints, or
+    :class:`mrm_cosim.params.ArmParams`, n = 2) the file must have exactly n joints.
+
     The dict holds the required columns and those optional ones the file has, in file order;
     other columns are not returned (see :func:`extra_columns`). Raises
-    :class:`MeasurementError` (one line naming the line, header = line 1, and the column) when
-    the file breaks a rule of docs/measurements.md section 3 or holds a value no sensor of
-    ``arm`` (default: the reference arm) can produce (:func:`physical_limits`); never any other
-    exception for
-    what the file holds.
+    :class:`MeasurementError` (one line naming the file, the line, header = line 1, and the
+    column) when the file breaks a rule of docs/measurements.md section 3 or holds a value no
+    sensor of ``arm`` (default: the reference module on every joint) can produce
+    (:func:`physical_limits`); never any other exception for what the file holds.
     """
     path = Path(path)
     p = _name(path)
-    limits = physical_limits(arm)
     text = _read_text(path)
-    header = _header(text, path)
-    keep = [i for i, h in enumerate(header) if h in REQUIRED or h in OPTIONAL]
+    header = _header(text, path, _arm_joints(arm))
+    n = max(file_joints(header), 1)
+    limits = physical_limits(arm, n)
+    used = set(required_columns(n) + optional_columns(n))
+    keep = [i for i, h in enumerate(header) if h in used]
     cols = _fast(text, len(header), keep)
     if (cols is None or _time_problem(cols[0]) is not None
             or _absurd({header[i]: c for i, c in zip(keep, cols, strict=True)}, limits)):
@@ -380,4 +450,5 @@ def extra_columns(path: str | Path) -> list[str]:
     file cannot be read or its header breaks a rule."""
     path = Path(path)
     header = _header(_read_text(path), path)
-    return [h for h in header if h not in REQUIRED + OPTIONAL]
+    n = max(file_joints(header), 1)
+    return [h for h in header if h not in required_columns(n) + optional_columns(n)]
