@@ -23,6 +23,11 @@ import numpy as np
 SEED_MAX = 2**53
 
 
+#: help of the diagnosis tools' --arm option
+_ARM_HELP = ("arm file (docs/arm_file.md): an N-joint arm, measured in columns _1.._N (default: "
+             "the 2-DOF reference arm of docs/model.md)")
+
+
 class UserError(Exception):
     """A problem with the user's input: printed as one line, exit status 2."""
 
@@ -218,6 +223,21 @@ def cmd_export_container(args: argparse.Namespace) -> int:
     return 0
 
 
+def _arm_option(args: argparse.Namespace):
+    """The arm of ``--arm ARM.toml`` (an N-joint :class:`mrm_cosim.arm.Arm`), or None for the
+    reference 2-DOF arm; a bad arm file is a UserError listing its problems."""
+    path = getattr(args, "arm", None)
+    if path is None:
+        return None
+    from mrm_cosim.arm import load_arm
+    from mrm_cosim.params import ParameterError
+
+    try:
+        return load_arm(path)
+    except ParameterError as exc:
+        raise UserError(str(exc)) from None
+
+
 def _load_file(path: str, arm=None) -> dict:
     """Strictly load a measurement file; say which of its columns the tools do not use."""
     from mrm_cosim.measurements import MeasurementError, load_measurements
@@ -323,10 +343,11 @@ def cmd_synth(args: argparse.Namespace) -> int:
         raise UserError(f"-o {args.output}: the file name must end in .csv or .csv.gz")
     if not 0 <= args.seed <= SEED_MAX:
         raise UserError(f"--seed {args.seed}: must be an integer in [0, {SEED_MAX}]")
+    arm = _arm_option(args)
     _out(args.output, "file", "-o")
     try:
         data = synthesize(effects, amplitude=args.amplitude, seed=args.seed,
-                          duration=args.duration)
+                          duration=args.duration, arm=arm)
     except (ParameterError, ValueError) as exc:
         raise UserError(str(exc)) from None
     write_measurements(args.output, data, include_true=args.with_truth)
@@ -659,6 +680,7 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--with-truth", action="store_true",
                     help="also write the true q_i, theta_i, tau_f_i columns")
     sy.add_argument("-o", "--output", required=True, help="file to write (.csv or .csv.gz)")
+    sy.add_argument("--arm", default=None, metavar="ARM.toml", help=_ARM_HELP)
     sy.set_defaults(func=cmd_synth)
     for name, func, hlp in (("compare", cmd_compare, "how well the model fits a measurement file, "
                              "and where it fails"),

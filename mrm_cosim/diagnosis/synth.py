@@ -1,6 +1,7 @@
 """Synthetic measurement files from the plant, with hidden effects (``mrm-cosim synth``).
 
-The arm tracks a sum of sinusoids on both joints under a motor-side PD controller with gravity
+The arm (the reference 2-DOF arm, or any N-joint arm of an arm file) tracks a sum of
+sinusoids on every joint under a motor-side PD controller with gravity
 feed-forward (as the reference experiment ``tests/data/reference_nominal.csv.gz`` was made),
 so that the data hold
 velocity reversals, a range of positions and torques and many motor revolutions. The effects are
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mrm_cosim.measurements.io import required_columns
 from mrm_cosim.params import EFFECT_NAMES, IDX, ArmParams, Effects, pack
 from mrm_cosim.plant.dynamics import link_terms
 from mrm_cosim.plant.stepper import PlantStepper
@@ -41,8 +43,10 @@ _AMPLITUDE_PARAMS = {"hyst_tau", "backlash", "ke_A", "stiff_scale", "cog_A", "st
                      "motor_inertia_scale", "kt_scale"}
 
 
-def effect_values(effect: str, amplitude: float = 1.0) -> tuple[dict[str, float], float]:
-    """Effects fields (both joints) and payload mass for ``effect`` at ``amplitude``."""
+def effect_values(effect: str, amplitude: float = 1.0, n: int = 2
+                  ) -> tuple[dict[str, float], float]:
+    """Effect fields ``{stem}_{i}`` (every joint i = 1..n, the same level) and payload mass for
+    ``effect`` at ``amplitude``."""
     if effect != "none" and effect not in EFFECT_NAMES:
         raise ValueError(f"unknown effect {effect!r}; known: none, {', '.join(EFFECT_NAMES)}")
     if not (math.isfinite(amplitude) and amplitude > 0):
@@ -60,110 +64,217 @@ def effect_values(effect: str, amplitude: float = 1.0) -> tuple[dict[str, float]
         if stem == "m_p":
             m_p = val
             continue
-        for j in (1, 2):
+        for j in range(1, n + 1):
             fields[f"{stem}_{j}"] = val
     return fields, m_p
 
 
-def trajectory(t: np.ndarray, seed: int) -> np.ndarray:
-    """Desired link angles (N x 2): sums of three sinusoids per joint, ramped in over 1 s."""
+#: amplitude (rad) of joint 1's and of every further joint's sum of sinusoids, and of the slow
+#: drift of the working point of odd and even joints
+_AMPLITUDE = (0.7, 0.8)
+_DRIFT = (0.3, -0.2)
+
+
+def trajectory(t: np.ndarray, seed: int, n: int = 2) -> np.ndarray:
+    """Desired link angles (len(t) x n): sums of three sinusoids per joint, ramped in over 1 s.
+
+    Joint j's sinusoids are drawn after joint j-1's from one stream, so the first two joints
+    of an n-joint arm follow the 2-DOF arm's trajectory of the same seed.
+    """
     rng = np.random.default_rng(seed + 1000)
-    q = np.zeros((len(t), 2))
+    q = np.zeros((len(t), n))
     ramp = np.clip(t / 1.0, 0, 1) ** 2 * (3 - 2 * np.clip(t / 1.0, 0, 1))
-    for j, amp in enumerate((0.7, 0.8)):
+    for j in range(n):
+        amp = _AMPLITUDE[min(j, 1)]
         freqs = rng.uniform(0.08, 0.6, 3)
         phases = rng.uniform(0, 2 * np.pi, 3)
         amps = amp * rng.dirichlet(np.ones(3))
         for a, f, ph in zip(amps, freqs, phases, strict=True):
             q[:, j] += a * (np.sin(2 * np.pi * f * t + ph) - np.sin(ph))
-        q[:, j] += (0.3 if j == 0 else -0.2) * np.sin(2 * np.pi * 0.013 * t)  # slow drift of
+        q[:, j] += _DRIFT[j % 2] * np.sin(2 * np.pi * 0.013 * t)  # slow drift of
         # the working point so that positions cover a range
     return q * ramp[:, None]
 
 
+#: link-side PD gains (Nm/rad, Nm s/rad) on theta/gamma for the reference module; another
+#: module's are scaled by its torque capacity gamma tau_max over the reference's, so that a
+#: small joint's loop saturates no sooner than the reference joint's
+KP, KD = 400.0, 12.0
+#: cut-off of the controller's speed filter (Hz)
+SPEED_FILTER_HZ = 150.0
+
+
+class _ChainPlant:
+    """The N-joint plant of an arm file with the 2-DOF stepper's ``advance``/``outputs``."""
+
+    def __init__(self, arm):
+        from mrm_cosim.plant.arm_stepper import ArmStepper
+
+        self.arm = arm
+        self.st = ArmStepper(arm)
+
+    def advance(self, tau: np.ndarray, t: float, h: float) -> str | None:
+        return self.st.advance(tau, t, h)
+
+    def outputs(self) -> dict[str, float]:
+        return self.st.outputs()
+
+    def set_payload(self, m_p: float) -> None:
+        from mrm_cosim.plant import chain
+
+        self.st.p[:] = chain.pack(self.arm.replace(m_p=float(m_p)))  # derived terms too
+
+
+class _RefPlant:
+    """The 2-DOF stepper (or an alternative-form plant) behind :class:`_ChainPlant`'s calls."""
+
+    def __init__(self, st):
+        self.st = st
+
+    def advance(self, tau: np.ndarray, t: float, h: float) -> str | None:
+        return self.st.advance(float(tau[0]), float(tau[1]), t, h)
+
+    def outputs(self) -> dict[str, float]:
+        return self.st.outputs()
+
+    def set_payload(self, m_p: float) -> None:
+        self.st.p[IDX["m_p"]] = float(m_p)
+
+
+def _with_fields(arm, fields: dict[str, float]):
+    """An :class:`mrm_cosim.arm.Arm` with effect fields ``{stem}_{i}`` set on joint i."""
+    for name, v in fields.items():
+        stem, i = name.rsplit("_", 1)
+        arm = arm.with_joint(int(i) - 1, **{stem: float(v)})
+    return arm
+
+
 def synthesize(effects: list[str] | None = None, amplitude: float = 1.0, seed: int = 0,
-               duration: float = 60.0, arm: ArmParams | None = None,
+               duration: float = 60.0, arm=None,
                extra: dict[str, float] | None = None, stepper=None,
-               reference: str | None = None, nominal: ArmParams | None = None,
+               reference: str | None = None, nominal=None,
                payload_change: tuple[float, float] | None = None) -> dict[str, np.ndarray]:
     """Run the closed-loop experiment; returns the measurement columns plus the true signals.
 
-    ``stepper`` (optional) builds the plant from ``(arm, effects)`` instead of
+    ``arm`` is the true arm: :class:`~mrm_cosim.params.ArmParams` (default: the reference
+    arm), run by :class:`~mrm_cosim.plant.stepper.PlantStepper`, or an N-joint
+    :class:`mrm_cosim.arm.Arm` (docs/arm_file.md), run by the chain
+    (:class:`~mrm_cosim.plant.arm_stepper.ArmStepper`); the effects are set on every joint.
+    ``stepper`` (optional, 2-DOF only) builds the plant from ``(arm, effects)`` instead of
     :class:`~mrm_cosim.plant.stepper.PlantStepper` (``advance`` and ``outputs`` as there): the
     alternative-form data of :mod:`~mrm_cosim.diagnosis.alien` are made this way.
-    ``reference`` (optional) is an excitation kind of :func:`mrm_cosim.trajectory.excitation`
-    (seeded with ``seed``) instead of this module's sums of sinusoids; ``nominal`` is the arm
-    whose gravity the controller feeds forward (default: the reference arm, ``ArmParams()``);
-    ``payload_change = (t_c, m_p)`` sets the payload mass to ``m_p`` kg at ``t_c`` s (the
-    controller is not told).
+    ``reference`` (optional, 2-DOF only) is an excitation kind of
+    :func:`mrm_cosim.trajectory.excitation` (seeded with ``seed``) instead of this module's sums
+    of sinusoids; ``nominal`` is the arm whose gravity the controller feeds forward (default:
+    the reference arm, ``ArmParams()``, or the N-joint ``arm`` itself without its effects and
+    payload); ``payload_change = (t_c, m_p)`` sets the payload mass to ``m_p`` kg at ``t_c`` s
+    (the controller is not told).
     """
-    arm = (arm or ArmParams()).replace(seed=float(seed))
+    from mrm_cosim.arm import Arm
+
+    chain_arm = isinstance(arm, Arm)
+    n = arm.n if chain_arm else 2
     fields: dict[str, float] = {}
-    m_p = arm.m_p
+    m_p = arm.m_p if arm is not None else ArmParams().m_p
     for e in effects or []:
-        f, mp = effect_values(e, amplitude)
+        f, mp = effect_values(e, amplitude, n)
         fields.update(f)
         m_p = max(m_p, mp)
     fields.update(extra or {})
-    arm = arm.replace(m_p=m_p).validate()
-    eff = Effects(**fields).validate()
-    st = PlantStepper(arm, eff, np.zeros(10)) if stepper is None else stepper(arm, eff)
-    n = int(round(duration / arm.h_s)) + 1
-    t = np.arange(n) * arm.h_s
+    if chain_arm:
+        from mrm_cosim.plant import chain
+
+        if stepper is not None or reference is not None:
+            raise ValueError("stepper and reference are for the 2-DOF arm only")
+        nom_arm = arm if nominal is None else nominal
+        arm = _with_fields(arm, fields).replace(m_p=m_p, seed=float(seed)).validate()
+        plant = _ChainPlant(arm)
+        p_nom = chain.pack(nom_arm)
+        x_nom = np.zeros(5 * n)
+
+        def gravity(qd: np.ndarray) -> np.ndarray:
+            x_nom[:n] = qd
+            return chain.mass_and_bias(x_nom, p_nom)[1]  # at rest: the bias is gravity
+
+        modules = list(arm.joints)
+    else:
+        arm = (arm or ArmParams()).replace(seed=float(seed))
+        arm = arm.replace(m_p=m_p).validate()
+        eff = Effects(**fields).validate()
+        plant = _RefPlant(PlantStepper(arm, eff, np.zeros(10)) if stepper is None
+                          else stepper(arm, eff))
+        # the controller knows only the nominal model
+        p_nom = pack(ArmParams() if nominal is None else nominal)
+
+        def gravity(qd: np.ndarray) -> np.ndarray:
+            *_, g1, g2 = link_terms(qd[1], 0.0, 0.0, qd[0], p_nom)
+            return np.array([g1, g2])
+
+        modules = [arm, arm]
+    h = arm.h_s
+    nt = int(round(duration / h)) + 1
+    t = np.arange(nt) * h
     if reference is None:
-        qd = trajectory(t, seed)
+        qd = trajectory(t, seed, n)
     else:
         from mrm_cosim.trajectory import excitation
 
         qd = excitation(reference, t, seed)
-    # the controller knows only the nominal model
-    nominal = pack(ArmParams() if nominal is None else nominal)
-    k_change = n if payload_change is None else int(round(payload_change[0] / arm.h_s))
-    g = arm.gamma
-    kp, kd = 400.0, 12.0  # link-side PD on theta/gamma, Nm/rad and Nm s/rad
-    cols = {k: np.empty(n) for k in ("tau_cmd_1", "tau_cmd_2", "current_1", "current_2",
-                                      "theta_meas_1", "theta_meas_2", "q_meas_1", "q_meas_2",
-                                      "q_1", "q_2", "tau_f_1", "tau_f_2", "theta_1", "theta_2",
-                                      "tau_sensor_1", "tau_sensor_2")}
-    out = st.outputs()
-    th_prev = np.array([out["theta_meas_1"], out["theta_meas_2"]])
-    w_f = np.zeros(2)
-    alpha = math.exp(-2 * math.pi * 150.0 * arm.h_s)  # speed filter at 150 Hz
-    cur = np.zeros(2)
-    for k in range(n):
+    k_change = nt if payload_change is None else int(round(payload_change[0] / h))
+    ref = ArmParams()
+    g = np.array([m.gamma for m in modules])
+    tau_max = np.array([m.tau_max for m in modules])
+    capacity = g * tau_max / (ref.gamma * ref.tau_max)
+    kp, kd = KP * capacity, KD * capacity
+    stems = ("tau_cmd", "current", "theta_meas", "q_meas", "q", "tau_f", "theta", "tau_sensor")
+    cols = {f"{s}_{i}": np.empty(nt) for s in stems for i in range(1, n + 1)}
+    sensed = ("theta_meas", "q_meas", "q", "theta", "tau_f", "tau_sensor")
+    out = plant.outputs()
+    th_prev = np.array([out[f"theta_meas_{i}"] for i in range(1, n + 1)])
+    w_f = np.zeros(n)
+    alpha = math.exp(-2 * math.pi * SPEED_FILTER_HZ * h)
+    for k in range(nt):
         if k == k_change:  # a payload picked up (or dropped) mid-run
-            st.p[IDX["m_p"]] = float(payload_change[1])
-        th = np.array([out["theta_meas_1"], out["theta_meas_2"]])
-        w_raw = (th - th_prev) / arm.h_s / g
+            plant.set_payload(payload_change[1])
+        th = np.array([out[f"theta_meas_{i}"] for i in range(1, n + 1)])
+        w_raw = (th - th_prev) / h / g
         w_f = alpha * w_f + (1 - alpha) * w_raw
         th_prev = th
-        *_, g1, g2 = link_terms(qd[k, 1], 0.0, 0.0, qd[k, 0], nominal)
-        qd_dot = (qd[min(k + 1, n - 1)] - qd[max(k - 1, 0)]) / (2 * arm.h_s)
-        u = kp * (qd[k] - th / g) + kd * (qd_dot - w_f) + np.array([g1, g2])
-        tau = np.clip(u / g, -arm.tau_max, arm.tau_max)
-        for j in (0, 1):
+        qd_dot = (qd[min(k + 1, nt - 1)] - qd[max(k - 1, 0)]) / (2 * h)
+        u = kp * (qd[k] - th / g) + kd * (qd_dot - w_f) + gravity(qd[k])
+        tau = np.clip(u / g, -tau_max, tau_max)
+        for j in range(n):
             i = j + 1
             cols[f"tau_cmd_{i}"][k] = tau[j]
-            cols[f"theta_meas_{i}"][k] = out[f"theta_meas_{i}"]
-            cols[f"q_meas_{i}"][k] = out[f"q_meas_{i}"]
-            cols[f"q_{i}"][k] = out[f"q_{i}"]
-            cols[f"theta_{i}"][k] = out[f"theta_{i}"]
-            cols[f"tau_f_{i}"][k] = out[f"tau_f_{i}"]
-            cols[f"tau_sensor_{i}"][k] = out[f"tau_sensor_{i}"]
-        msg = st.advance(float(tau[0]), float(tau[1]), t[k], arm.h_s)
+            for stem in sensed:
+                cols[f"{stem}_{i}"][k] = out[f"{stem}_{i}"]
+        msg = plant.advance(tau, t[k], h)
         if msg is not None:
             raise RuntimeError(msg)
-        out = st.outputs()
-        cur[:] = out["current_1"], out["current_2"]
-        cols["current_1"][k], cols["current_2"][k] = cur
-    data = {"time": t, "q_ref_1": qd[:, 0], "q_ref_2": qd[:, 1]}
+        out = plant.outputs()
+        for i in range(1, n + 1):
+            cols[f"current_{i}"][k] = out[f"current_{i}"]
+    data = {"time": t}
+    data.update({f"q_ref_{j + 1}": qd[:, j] for j in range(n)})
     data.update(cols)
     return data
 
 
-MEASURED = ("time", "q_ref_1", "q_ref_2", "tau_cmd_1", "tau_cmd_2", "current_1", "current_2",
-            "theta_meas_1", "theta_meas_2", "q_meas_1", "q_meas_2")
-TRUE = ("q_1", "q_2", "theta_1", "theta_2", "tau_f_1", "tau_f_2")
+def joints_of(data: dict[str, np.ndarray]) -> int:
+    """The joint count of a measurement dict (its ``q_ref_i`` columns)."""
+    n = 0
+    while f"q_ref_{n + 1}" in data:
+        n += 1
+    return n
+
+
+def true_columns(n: int) -> tuple[str, ...]:
+    """The true signals ``--with-truth`` adds for an n-joint arm."""
+    return tuple(f"{s}_{i}" for s in ("q", "theta", "tau_f") for i in range(1, n + 1))
+
+
+MEASURED = required_columns(2)
+TRUE = true_columns(2)
 
 
 def write_measurements(path: str | Path, data: dict[str, np.ndarray],
@@ -173,7 +284,8 @@ def write_measurements(path: str | Path, data: dict[str, np.ndarray],
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    names = list(MEASURED) + (list(TRUE) if include_true else [])
+    n = joints_of(data)
+    names = list(required_columns(n)) + (list(true_columns(n)) if include_true else [])
     arr = np.column_stack([data[c] for c in names])
     lines = [",".join(names)]
     lines += [",".join(repr(float(v)) for v in row) for row in arr]
