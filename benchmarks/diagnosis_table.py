@@ -3,6 +3,11 @@ seeds; prints how often ``diagnose`` ranks the right effect first, says ``none``
 and what ``improve`` gains with the right and a wrong effect.
 
 Run: ``.venv/bin/python benchmarks/diagnosis_table.py [--seeds 3] [--duration 60] [--improve]``
+
+``--arm ARM.toml`` runs it on an N-joint arm of an arm file (docs/arm_file.md), e.g.
+``--arm mrm_cosim/data/arms/example_3joint.toml``: the hidden effect is on every joint
+(``synth --arm``), the model is the arm file's; issue 13's targets are right effect first
+>= 90 % (medium and large) and ``none`` >= 95 % on nominal data.
 """
 
 from __future__ import annotations
@@ -25,12 +30,17 @@ WRONG = {  # a physically different effect to try with improve
 
 
 def one(job):
-    effect, amp_name, seed, duration, do_improve = job
+    effect, amp_name, seed, duration, do_improve, arm_file = job
     amp = AMPLITUDES.get(amp_name, 1.0)
+    arm = None
+    if arm_file is not None:
+        from mrm_cosim.arm import load_arm
+
+        arm = load_arm(arm_file)
     data = synthesize(None if effect == "none" else [effect], amplitude=amp, seed=seed,
-                      duration=duration)
+                      duration=duration, arm=arm)
     t0 = time.perf_counter()
-    r = diagnose(data)
+    r = diagnose(data, arm)
     dt = time.perf_counter() - t0
     out = {"effect": effect, "amp": amp_name, "seed": seed, "found": r["missing_effects"],
            "seconds": dt}
@@ -49,23 +59,38 @@ def main() -> None:
     ap.add_argument("--improve", action="store_true")
     ap.add_argument("--effects", default=",".join(EFFECT_NAMES))
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--arm", default=None, metavar="ARM.toml",
+                    help="an N-joint arm file (default: the 2-DOF reference arm)")
+    ap.add_argument("--amplitudes", default=",".join(AMPLITUDES),
+                    help="amplitude levels to run (default small,medium,large)")
+    ap.add_argument("--nominal", type=int, default=None,
+                    help="nominal files (seeds 0..NOMINAL-1; default 3 x --seeds)")
     a = ap.parse_args()
+    if a.improve and a.arm:
+        ap.error("--improve is for the 2-DOF reference arm only")
     effects = a.effects.split(",")
-    jobs = [("none", "-", s, a.duration, False) for s in range(a.seeds * 3)]
-    jobs += [(e, amp, s, a.duration, a.improve and amp == "medium") for e in effects
-             for amp in AMPLITUDES for s in range(a.seeds)]
+    amps = a.amplitudes.split(",")
+    n_nominal = a.seeds * 3 if a.nominal is None else a.nominal
+    jobs = [("none", "-", s, a.duration, False, a.arm) for s in range(n_nominal)]
+    jobs += [(e, amp, s, a.duration, a.improve and amp == "medium", a.arm) for e in effects
+             for amp in amps for s in range(a.seeds)]
+    res = []
     with ProcessPoolExecutor(a.workers) as ex:
-        res = list(ex.map(one, jobs))
+        for r in ex.map(one, jobs):  # one line per file as it ends: a long run shows progress
+            print(f"  {r['effect']} {r['amp']} seed {r['seed']}: {r['found']} "
+                  f"({r['seconds']:.0f} s)", flush=True)
+            res.append(r)
     none = [r for r in res if r["effect"] == "none"]
     ok_none = sum(r["found"] == ["none"] for r in none)
-    print(f"nominal data: 'none' in {ok_none}/{len(none)} seeds "
+    print(f"nominal data: 'none' in {ok_none}/{len(none)} seeds = "
+          f"{ok_none / max(len(none), 1):.0%} "
           f"({[r['found'] for r in none if r['found'] != ['none']]})")
-    print(f"{'effect':18s} " + " ".join(f"{k:>8s}" for k in AMPLITUDES)
+    print(f"{'effect':18s} " + " ".join(f"{k:>8s}" for k in amps)
           + ("   improve right / wrong (medium)" if a.improve else ""))
     total = hit = 0
     for e in effects:
         cells = []
-        for amp in AMPLITUDES:
+        for amp in amps:
             rr = [r for r in res if r["effect"] == e and r["amp"] == amp]
             k = sum(r["found"][0] == e for r in rr)
             cells.append(f"{k}/{len(rr)}")
@@ -81,7 +106,8 @@ def main() -> None:
             line += f"   misses: {misses[:3]}"
         print(line)
     print(f"right effect first, medium and large: {hit}/{total} = {hit / max(total, 1):.0%}")
-    print(f"diagnose time per 60 s file: max {max(r['seconds'] for r in res):.1f} s")
+    print(f"arm: {a.arm or 'reference 2-DOF'}, {a.duration:g} s files, seeds 0..{a.seeds - 1}")
+    print(f"diagnose time per {a.duration:g} s file: max {max(r['seconds'] for r in res):.1f} s")
 
 
 if __name__ == "__main__":

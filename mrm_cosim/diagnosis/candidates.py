@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 import numba as nb
 import numpy as np
 
-from mrm_cosim.diagnosis.residuals import Signals, model_torque, residuals
+from mrm_cosim.arm import Arm
+from mrm_cosim.diagnosis.residuals import Signals, model_torque, modules, residuals
 from mrm_cosim.params import ArmParams, Effects
 from mrm_cosim.plant.compliance import dphi_eff
 
@@ -33,43 +34,73 @@ class Variant:
     """One shape of a candidate effect: its columns and how to read its coefficients."""
 
     label: str
-    columns: np.ndarray  # N x 6 x m (unsmoothed)
+    columns: np.ndarray  # N x 3n x m (unsmoothed), channels as residuals.channels(n)
     names: list[str]  # one per column
     shape: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
 class Context:
-    """What every regressor builder needs, computed once per file and model."""
+    """What every regressor builder needs, computed once per file and model (n joints)."""
 
     sig: Signals
-    arm: ArmParams
+    arm: ArmParams | Arm  # the 2-DOF ArmParams (with ``effects``) or an N-joint Arm
     effects: Effects
-    tau: np.ndarray  # model transmitted torque, N x 2
-    k_eff: np.ndarray  # local stiffness d tau / d torsion, N x 2
-    torsion: np.ndarray  # measured torsion theta/gamma + e_ke - q, N x 2
-    reaction: np.ndarray  # 1/gamma + e_ke'(theta), N x 2
-    w: np.ndarray  # motor speed in joint units, N x 2
-    sgn: np.ndarray  # tanh(w / eps_w), N x 2
-    base_residual: np.ndarray  # unsmoothed, N x 6
+    tau: np.ndarray  # model transmitted torque, N x n
+    k_eff: np.ndarray  # local stiffness d tau / d torsion, N x n
+    torsion: np.ndarray  # measured torsion theta/gamma + e_ke - q, N x n
+    reaction: np.ndarray  # 1/gamma + e_ke'(theta), N x n
+    w: np.ndarray  # motor speed in joint units, N x n
+    sgn: np.ndarray  # tanh(w / eps_w), N x n
+    base_residual: np.ndarray  # unsmoothed, N x 3n
+
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return self.sig.n
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Estimated motor angles, N x n."""
+        return self.sig.x[:, self.n:2 * self.n]
+
+    def module(self, j: int):
+        """Joint j's module (0-based): gamma, k_f0, ..., tau_max, K_t."""
+        return modules(self.arm)[j]
+
+    def effect(self, j: int, stem: str) -> float:
+        """Joint j's (0-based) effect parameter ``stem`` in the model."""
+        if isinstance(self.arm, Arm):
+            return float(getattr(self.arm.joints[j], stem))
+        return float(getattr(self.effects, f"{stem}_{j + 1}"))
 
 
-def make_context(sig: Signals, arm: ArmParams, effects: Effects) -> Context:
-    tau = model_torque(sig, arm, effects)
-    th = sig.x[:, 2:4]
-    e = arm.A_ke * np.sin(2 * th + arm.phi_ke)
-    de = 2 * arm.A_ke * np.cos(2 * th + arm.phi_ke)
-    torsion = th / arm.gamma + e - sig.x[:, 0:2]
-    k_eff = np.empty_like(tau)
-    for j in range(2):
-        sc = getattr(effects, f"stiff_scale_{j + 1}")
-        c3 = getattr(effects, f"stiff_c3_{j + 1}")
-        k_eff[:, j] = 1.0 / _dphi_arr(tau[:, j], arm.gamma, arm.k_f0, arm.c_f, arm.k_w0, arm.c_w,
-                                      sc, c3)
-    w = sig.x[:, 6:8] / arm.gamma
-    return Context(sig=sig, arm=arm, effects=effects, tau=tau, k_eff=k_eff, torsion=torsion,
-                   reaction=1.0 / arm.gamma + de, w=w, sgn=np.tanh(w / arm.eps_w),
-                   base_residual=residuals(sig, arm, effects, smooth_window=None))
+def make_context(sig: Signals, arm: ArmParams | Arm, effects: Effects | None) -> Context:
+    """The context of the model ``(arm, effects)`` (an :class:`~mrm_cosim.arm.Arm` carries its
+    effects per joint: ``effects`` None) on the signals ``sig``."""
+    effects = Effects() if effects is None else effects
+    chain_model = isinstance(arm, Arm)
+    tau = model_torque(sig, arm, None if chain_model else effects)
+    n = sig.n
+    mods = modules(arm)
+    th = sig.x[:, n:2 * n]
+    gamma = np.array([m.gamma for m in mods])
+    a_ke = np.array([m.A_ke for m in mods])
+    phi_ke = np.array([m.phi_ke for m in mods])
+    e = a_ke * np.sin(2 * th + phi_ke)
+    de = 2 * a_ke * np.cos(2 * th + phi_ke)
+    torsion = th / gamma + e - sig.x[:, 0:n]
+    ctx = Context(sig=sig, arm=arm, effects=effects, tau=tau, k_eff=np.empty_like(tau),
+                  torsion=torsion, reaction=1.0 / gamma + de, w=sig.x[:, 3 * n:4 * n] / gamma,
+                  sgn=np.empty_like(tau),
+                  base_residual=residuals(sig, arm, None if chain_model else effects,
+                                          smooth_window=None))
+    for j, m in enumerate(mods):
+        ctx.k_eff[:, j] = 1.0 / _dphi_arr(tau[:, j], m.gamma, m.k_f0, m.c_f, m.k_w0, m.c_w,
+                                          ctx.effect(j, "stiff_scale"),
+                                          ctx.effect(j, "stiff_c3"))
+        ctx.sgn[:, j] = np.tanh(ctx.w[:, j] / m.eps_w)
+    return ctx
 
 
 @nb.njit(cache=True)
@@ -83,17 +114,19 @@ def _dphi_arr(t, gamma, k_f0, c_f, k_w0, c_w, sc, c3):
 def _trans(ctx: Context, j: int, d_tau: np.ndarray, d_react: np.ndarray | None = None
            ) -> np.ndarray:
     """Columns for a change ``d_tau`` of joint j's transmitted torque (and of its reaction)."""
-    g = np.zeros((len(d_tau), 6))
+    n = ctx.n
+    g = np.zeros((len(d_tau), 3 * n))
     g[:, j] = d_tau
-    g[:, 2 + j] = -d_tau * ctx.reaction[:, j]
+    g[:, n + j] = -d_tau * ctx.reaction[:, j]
     if d_react is not None:
-        g[:, 2 + j] -= ctx.tau[:, j] * d_react
+        g[:, n + j] -= ctx.tau[:, j] * d_react
     return g
 
 
-def _motor(n: int, j: int, col: np.ndarray) -> np.ndarray:
-    g = np.zeros((n, 6))
-    g[:, 2 + j] = col
+def _motor(ctx: Context, j: int, col: np.ndarray) -> np.ndarray:
+    """Columns for a torque ``col`` on joint j's motor row."""
+    g = np.zeros((len(col), 3 * ctx.n))
+    g[:, ctx.n + j] = col
     return g
 
 
@@ -129,10 +162,21 @@ def _legendre(x: np.ndarray, order: int) -> list[np.ndarray]:
 
 def _jac(ctx: Context, arm_changes: dict[str, float], eff_changes: dict[str, float],
          step: float) -> np.ndarray:
-    """``-dR/dp`` by a forward difference (exact for parameters that enter linearly)."""
-    arm = ctx.arm.replace(**{k: getattr(ctx.arm, k) + v for k, v in arm_changes.items()})
-    eff = ctx.effects.replace(**{k: getattr(ctx.effects, k) + v for k, v in eff_changes.items()})
-    r = residuals(ctx.sig, arm, eff, smooth_window=None)
+    """``-dR/dp`` by a forward difference (exact for parameters that enter linearly).
+
+    ``arm_changes`` are fields of the arm (``m_p``), ``eff_changes`` effect fields of joint i
+    named ``{stem}_{i}`` (as :class:`~mrm_cosim.params.Effects` names them)."""
+    if isinstance(ctx.arm, Arm):
+        arm = ctx.arm.replace(**{k: getattr(ctx.arm, k) + v for k, v in arm_changes.items()})
+        for name, v in eff_changes.items():
+            stem, i = name.rsplit("_", 1)
+            arm = arm.with_joint(int(i) - 1, **{stem: getattr(arm.joints[int(i) - 1], stem) + v})
+        r = residuals(ctx.sig, arm, None, smooth_window=None)
+    else:
+        arm = ctx.arm.replace(**{k: getattr(ctx.arm, k) + v for k, v in arm_changes.items()})
+        eff = ctx.effects.replace(**{k: getattr(ctx.effects, k) + v
+                                     for k, v in eff_changes.items()})
+        r = residuals(ctx.sig, arm, eff, smooth_window=None)
     return -(r - ctx.base_residual) / step
 
 
@@ -143,7 +187,7 @@ def hysteresis(ctx: Context) -> list[Variant]:
     out = []
     for width in (3e-6, 1e-5, 3e-5, 1e-4, 3e-4):
         cols, names = [], []
-        for j in range(2):
+        for j in range(ctx.n):
             z = _dahl_normalized(np.ascontiguousarray(ctx.torsion[:, j]), ctx.sig.h, width)
             cols.append(_trans(ctx, j, z))
             names.append(f"hyst_tau_{j + 1}")
@@ -155,7 +199,7 @@ def backlash(ctx: Context) -> list[Variant]:
     out = []
     for b in (1e-5, 3e-5, 1e-4, 3e-4):
         cols, names = [], []
-        for j in range(2):
+        for j in range(ctx.n):
             d = ctx.torsion[:, j]
             cols.append(_trans(ctx, j, -ctx.k_eff[:, j] * np.clip(d, -b, b)))
             names.append(f"backlash_{j + 1}")  # coefficient ~ 1 when the half-width is b
@@ -171,10 +215,10 @@ HARMONICS = tuple(range(1, 41))
 
 def kinematic_error(ctx: Context) -> list[Variant]:
     out = []
-    th = ctx.sig.x[:, 2:4]
+    th = ctx.theta
     for n in HARMONICS:
         cols, names = [], []
-        for j in range(2):
+        for j in range(ctx.n):
             s, c = np.sin(n * th[:, j]), np.cos(n * th[:, j])
             k = ctx.k_eff[:, j]
             cols.append(_trans(ctx, j, k * s, n * c))
@@ -189,16 +233,15 @@ def stiffness(ctx: Context) -> list[Variant]:
     plus two shape terms (odd quadratic and cubic in the torsion)."""
     from mrm_cosim.plant.compliance import phi_inv_np
 
-    arm = ctx.arm
     out = []
     for level in (0.6, 0.8, 0.9, 1.1, 1.25, 1.6):
         cols, names = [], []
-        for j in range(2):
+        for j in range(ctx.n):
             d, k = ctx.torsion[:, j], ctx.k_eff[:, j]
             ds = max(float(np.std(d)), 1e-9)
-            sc = getattr(ctx.effects, f"stiff_scale_{j + 1}")
-            c3 = getattr(ctx.effects, f"stiff_c3_{j + 1}")
-            t_s = phi_inv_np(level * d, arm.gamma, arm.k_f0, arm.c_f, arm.k_w0, arm.c_w, sc, c3)
+            m = ctx.module(j)
+            sc, c3 = ctx.effect(j, "stiff_scale"), ctx.effect(j, "stiff_c3")
+            t_s = phi_inv_np(level * d, m.gamma, m.k_f0, m.c_f, m.k_w0, m.c_w, sc, c3)
             cols.append(_trans(ctx, j, (t_s - ctx.tau[:, j]) / (level - 1.0)))
             cols.append(_trans(ctx, j, k * d * np.abs(d) / ds))
             cols.append(_trans(ctx, j, k * d**3 / ds**2))
@@ -210,13 +253,12 @@ def stiffness(ctx: Context) -> list[Variant]:
 
 def cogging(ctx: Context) -> list[Variant]:
     out = []
-    th = ctx.sig.x[:, 2:4]
-    n_s = len(th)
+    th = ctx.theta
     for n in HARMONICS:
         cols, names = [], []
-        for j in range(2):
-            cols.append(_motor(n_s, j, np.sin(n * th[:, j])))
-            cols.append(_motor(n_s, j, np.cos(n * th[:, j])))
+        for j in range(ctx.n):
+            cols.append(_motor(ctx, j, np.sin(n * th[:, j])))
+            cols.append(_motor(ctx, j, np.cos(n * th[:, j])))
             names += [f"cog_sin_{j + 1}", f"cog_cos_{j + 1}"]
         out.append(Variant(f"{n} cycles per motor revolution", _stack(cols), names, {"n": n}))
     return out
@@ -224,9 +266,8 @@ def cogging(ctx: Context) -> list[Variant]:
 
 def stribeck(ctx: Context) -> list[Variant]:
     out = []
-    n_s = len(ctx.w)
     for v in (0.005, 0.01, 0.02, 0.04, 0.08):
-        cols = [_motor(n_s, j, np.exp(-((ctx.w[:, j] / v) ** 2)) * ctx.sgn[:, j])
+        cols = [_motor(ctx, j, np.exp(-((ctx.w[:, j] / v) ** 2)) * ctx.sgn[:, j])
                 for j in range(2)]
         out.append(Variant(f"Stribeck speed {v:g} rad/s", _stack(cols),
                            ["strib_f_1", "strib_f_2"], {"v": v}))
@@ -234,11 +275,10 @@ def stribeck(ctx: Context) -> list[Variant]:
 
 
 def coulomb_viscous(ctx: Context) -> list[Variant]:
-    n_s = len(ctx.w)
     cols, names = [], []
-    for j in range(2):
-        cols.append(_motor(n_s, j, -ctx.sgn[:, j]))
-        cols.append(_motor(n_s, j, -ctx.w[:, j]))
+    for j in range(ctx.n):
+        cols.append(_motor(ctx, j, -ctx.sgn[:, j]))
+        cols.append(_motor(ctx, j, -ctx.w[:, j]))
         names += [f"fc_delta_{j + 1}", f"b_delta_{j + 1}"]
     return [Variant("Coulomb and viscous levels", _stack(cols), names)]
 
@@ -246,13 +286,13 @@ def coulomb_viscous(ctx: Context) -> list[Variant]:
 def position_friction(ctx: Context) -> list[Variant]:
     n_s = len(ctx.w)
     cols, names = [], []
-    for j in range(2):
+    for j in range(ctx.n):
         # P0 too: the class nests a plain level change, so that re-testing after selection
         # keeps the more general effect and drops coulomb_viscous when the level varies with q
         for i, pk in enumerate([np.ones(n_s)] + _legendre(ctx.sig.x[:, j], 3)):
-            cols.append(_motor(n_s, j, -ctx.sgn[:, j] * pk))
+            cols.append(_motor(ctx, j, -ctx.sgn[:, j] * pk))
             names.append(f"pf_P{i}_{j + 1}")
-        cols.append(_motor(n_s, j, -ctx.w[:, j]))
+        cols.append(_motor(ctx, j, -ctx.w[:, j]))
         names.append(f"pf_b_{j + 1}")
     return [Variant("friction x Legendre(q)", _stack(cols), names)]
 
@@ -260,10 +300,10 @@ def position_friction(ctx: Context) -> list[Variant]:
 def friction_drift(ctx: Context) -> list[Variant]:
     n_s = len(ctx.w)
     cols, names = [], []
-    for j in range(2):
+    for j in range(ctx.n):
         for i, pk in enumerate([np.ones(n_s)] + _legendre(ctx.sig.t, 2)):  # P0: nests the level
-            cols.append(_motor(n_s, j, -ctx.sgn[:, j] * pk))
-            cols.append(_motor(n_s, j, -ctx.w[:, j] * pk))
+            cols.append(_motor(ctx, j, -ctx.sgn[:, j] * pk))
+            cols.append(_motor(ctx, j, -ctx.w[:, j] * pk))
             names += [f"drift_c_P{i}_{j + 1}", f"drift_b_P{i}_{j + 1}"]
     return [Variant("friction x Legendre(t)", _stack(cols), names)]
 
@@ -273,28 +313,21 @@ def payload(ctx: Context) -> list[Variant]:
 
 
 def inertia(ctx: Context) -> list[Variant]:
-    cols = [
-        _jac(ctx, {}, {"link_inertia_scale_1": 0.1}, 0.1),
-        _jac(ctx, {}, {"link_inertia_scale_2": 0.1}, 0.1),
-        _jac(ctx, {}, {"motor_inertia_scale_1": 0.1}, 0.1),
-        _jac(ctx, {}, {"motor_inertia_scale_2": 0.1}, 0.1),
-    ]
-    return [Variant("link and motor inertias", _stack(cols),
-                    ["link_inertia_scale_1", "link_inertia_scale_2", "motor_inertia_scale_1",
-                     "motor_inertia_scale_2"])]
+    names = ([f"link_inertia_scale_{j + 1}" for j in range(ctx.n)]
+             + [f"motor_inertia_scale_{j + 1}" for j in range(ctx.n)])
+    cols = [_jac(ctx, {}, {name: 0.1}, 0.1) for name in names]
+    return [Variant("link and motor inertias", _stack(cols), names)]
 
 
 def torque_constant(ctx: Context) -> list[Variant]:
-    n_s = len(ctx.w)
-    arm = ctx.arm
-    tc = np.clip(ctx.sig.tau_cmd, -arm.tau_max, arm.tau_max)
-    tc_raw = np.clip(ctx.sig.tau_cmd_raw, -arm.tau_max, arm.tau_max)
     cols, names = [], []
-    for j in range(2):
-        g = _motor(n_s, j, tc[:, j])  # the motor delivers kt_scale x the command
-        cols.append(g)
-        c = np.zeros((n_s, 6))
-        c[:, 4 + j] = tc_raw[:, j] / arm.K_t  # or the current reads another scale
+    for j in range(ctx.n):
+        m = ctx.module(j)
+        tc = np.clip(ctx.sig.tau_cmd[:, j], -m.tau_max, m.tau_max)
+        tc_raw = np.clip(ctx.sig.tau_cmd_raw[:, j], -m.tau_max, m.tau_max)
+        cols.append(_motor(ctx, j, tc))  # the motor delivers kt_scale x the command
+        c = np.zeros((len(tc), 3 * ctx.n))
+        c[:, 2 * ctx.n + j] = tc_raw / m.K_t  # or the current reads another scale
         cols.append(c)
         names += [f"kt_torque_{j + 1}", f"kt_current_{j + 1}"]
     return [Variant("torque per command and current per torque", _stack(cols), names)]

@@ -27,9 +27,10 @@ from scipy import stats
 
 from mrm_cosim.diagnosis.candidates import CANDIDATES, Variant, make_context
 from mrm_cosim.diagnosis.residuals import (
-    CHANNELS,
     SMOOTH_WINDOW,
+    channels,
     estimate_signals,
+    modules,
     noise_level,
     smooth,
 )
@@ -52,6 +53,7 @@ class Prepared:
     scale: np.ndarray
     tau_int: np.ndarray
     h: float
+    joints: int = 2
 
 
 #: samples within this many seconds of a motor-speed reversal are left out (see
@@ -59,17 +61,18 @@ class Prepared:
 REVERSAL_GUARD = 0.015
 
 
-def _away_from_reversals(sig, arm: ArmParams, idx: np.ndarray) -> np.ndarray:
+def _away_from_reversals(sig, arm, idx: np.ndarray) -> np.ndarray:
     """Mask of decimated samples away from motor reversals.
 
     Friction switches sign within ``eps_w`` of zero speed, far faster than any speed estimate
     from quantized encoders can follow; the residual there is an estimation artefact (on
     nominal data it held most of the structure the hysteresis candidate could fit).
     """
-    w = sig.x[:, 6:8] / arm.gamma
+    n = sig.n
+    w = sig.x[:, 3 * n:4 * n] / np.array([m.gamma for m in modules(arm)])
     near = np.zeros(len(w), dtype=bool)
     g = int(round(REVERSAL_GUARD / sig.h))
-    for j in range(2):
+    for j in range(n):
         flips = np.flatnonzero(np.diff(np.sign(w[:, j])) != 0)
         for k in flips:
             near[max(0, k - g):k + g + 1] = True
@@ -109,7 +112,7 @@ def _tau_int(r: np.ndarray, max_lag: int = 200) -> float:
 
 
 def _stack_cols(g: np.ndarray, smoother, scale: np.ndarray) -> np.ndarray:
-    """N x 6 x m unsmoothed columns -> (6 n) x m stacked, smoothed, decimated, weighted.
+    """N x C x m unsmoothed columns -> (C n) x m stacked, smoothed, decimated, weighted.
 
     ``smoother`` is the sparse matrix of the residual smoothing evaluated at the decimated
     samples only (they stay a window away from the ends, where it equals :func:`smooth`): a
@@ -132,10 +135,17 @@ def _smoother(n_all: int, idx: np.ndarray):
     return csr_matrix((vals, (rows, cols)), shape=(len(idx), n_all))
 
 
-def prepare(data: dict[str, np.ndarray], arm: ArmParams | None = None,
-            effects: Effects | None = None, candidates: list[str] | None = None) -> Prepared:
+def prepare(data: dict[str, np.ndarray], arm=None, effects: Effects | None = None,
+            candidates: list[str] | None = None) -> Prepared:
+    """The weighted residual, the base and every candidate's stacked columns (method step 1).
+
+    ``arm``: the 2-DOF :class:`~mrm_cosim.params.ArmParams` (default: the reference arm) with
+    ``effects``, or an N-joint :class:`~mrm_cosim.arm.Arm` carrying its effects per joint.
+    """
+    from mrm_cosim.arm import Arm
+
     arm = arm or ArmParams()
-    effects = effects or Effects()
+    effects = None if isinstance(arm, Arm) else (effects or Effects())
     sig = estimate_signals(data)
     ctx = make_context(sig, arm, effects)
     r = smooth(ctx.base_residual)
@@ -149,18 +159,19 @@ def prepare(data: dict[str, np.ndarray], arm: ArmParams | None = None,
     scale = noise_level(data, arm, effects, idx)
     yw = rd / scale
     n = len(idx)
+    nc = yw.shape[1]  # 3 channels per joint
     y = yw.T.ravel()
-    base = np.zeros((6 * n, 6))
-    for c in range(6):
+    base = np.zeros((nc * n, nc))
+    for c in range(nc):
         base[c * n:(c + 1) * n, c] = 1.0
-    tau = np.array([_tau_int(yw[:, c]) for c in range(6)])
+    tau = np.array([_tau_int(yw[:, c]) for c in range(nc)])
     n_eff = float(np.sum(n / tau))
     variants = {}
     sm = _smoother(n_all, idx)
     for name in candidates or list(CANDIDATES):
         variants[name] = [(v, _stack_cols(v.columns, sm, scale)) for v in CANDIDATES[name](ctx)]
-    return Prepared(y=y, base=base, variants=variants, n_eff=n_eff, n=6 * n, scale=scale,
-                    tau_int=tau, h=sig.h)
+    return Prepared(y=y, base=base, variants=variants, n_eff=n_eff, n=nc * n, scale=scale,
+                    tau_int=tau, h=sig.h, joints=sig.n)
 
 
 def _rss(y: np.ndarray, x: np.ndarray) -> tuple[float, np.ndarray]:
@@ -209,10 +220,15 @@ def _params(v: Variant, beta: np.ndarray) -> dict[str, float]:
     return out
 
 
-def diagnose(data: dict[str, np.ndarray], arm: ArmParams | None = None,
-             effects: Effects | None = None, alpha: float = ALPHA,
-             min_fraction: float = MIN_FRACTION) -> dict:
-    """Rank the vocabulary's effects by evidence; returns the JSON-ready result."""
+def diagnose(data: dict[str, np.ndarray], arm=None, effects: Effects | None = None,
+             alpha: float = ALPHA, min_fraction: float = MIN_FRACTION) -> dict:
+    """Rank the vocabulary's effects by evidence; returns the JSON-ready result.
+
+    ``arm``: the 2-DOF :class:`~mrm_cosim.params.ArmParams` (default: the reference arm) with
+    ``effects``, or an N-joint :class:`~mrm_cosim.arm.Arm` (its effects per joint) for a file
+    with columns ``_1.._N``; the channels are then :func:`~mrm_cosim.diagnosis.residuals.channels`
+    of N.
+    """
     pr = prepare(data, arm, effects)
     n_tests = sum(len(v) for v in pr.variants.values())
     chosen: list[tuple[str, Variant, np.ndarray]] = []
@@ -308,7 +324,7 @@ def diagnose(data: dict[str, np.ndarray], arm: ArmParams | None = None,
         "candidates": cands,
         "selection_rounds": rounds,
         "fit": {
-            "channels": list(CHANNELS),
+            "channels": list(channels(pr.joints)),
             "residual_scale": pr.scale.tolist(),
             "tau_int_samples": (pr.tau_int * DECIMATE).tolist(),
             "n_effective": pr.n_eff,
