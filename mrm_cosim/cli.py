@@ -88,7 +88,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.stop_time is not None and not (math.isfinite(args.stop_time)
                                            and args.stop_time > 0):
         raise UserError(f"--stop-time {args.stop_time}: must be a finite number of seconds > 0")
-    data = _load_file(args.data)
+    from mrm_cosim.params import ArmParams, ParameterError
+
+    chain_arm = _arm_option(args)
+    data = _load_file(args.data, arm=ArmParams() if chain_arm is None else chain_arm)
     _out(args.out, "folder", "--out", args.data)
     _out(Path(args.out) / "results.csv", "file", "--out", args.data)
     h = float(data["time"][1] - data["time"][0])
@@ -96,22 +99,28 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if n < 2:
         raise UserError(f"--stop-time {args.stop_time} is shorter than one sample ({h} s)")
     n = min(n, len(data["time"]))
-    from mrm_cosim.params import ArmParams
+    joints = range(1, (2 if chain_arm is None else chain_arm.n) + 1)
+    tau = np.column_stack([data[f"tau_cmd_{j}"] for j in joints])[:n]
+    try:
+        if chain_arm is None:
+            sim = simulate_open_loop(tau, arm=ArmParams(h_s=h).validate())
+        else:
+            from mrm_cosim.plant.arm_stepper import simulate_arm
 
-    arm = ArmParams(h_s=h).validate()
-    tau = np.column_stack([data["tau_cmd_1"], data["tau_cmd_2"]])[:n]
-    sim = simulate_open_loop(tau, arm=arm)
+            sim = simulate_arm(tau, chain_arm.replace(h_s=h).validate())
+    except ParameterError as exc:
+        raise UserError(f"{args.data}: sample period {h:g} s: {exc}") from None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cols = {"time": data["time"][:n]}
-    for j in (1, 2):
+    for j in joints:
         for k in ("q", "theta", "tau_f", "theta_meas", "q_meas"):
             cols[f"model.{k}_{j}"] = sim[f"{k}_{j}"]
         cols[f"data.theta_meas_{j}"] = data[f"theta_meas_{j}"][:n]
         cols[f"data.q_meas_{j}"] = data[f"q_meas_{j}"][:n]
     _write_csv(out / "results.csv", cols)
     print(f"replayed {n} samples ({(n - 1) * h:g} s) open loop from rest -> {out / 'results.csv'}")
-    for j in (1, 2):
+    for j in joints:
         e = sim[f"q_{j}"] - data[f"q_meas_{j}"][:n]
         print(f"joint {j}: link angle model - encoder: RMS {np.sqrt(np.mean(e**2)):.3g} rad, "
               f"max {np.abs(e).max():.3g} rad")
@@ -266,8 +275,15 @@ def _load_data_and_model(args: argparse.Namespace):
     from mrm_cosim.diagnosis.inputs import load_case, load_model_or_reference
     from mrm_cosim.measurements import MeasurementError
 
+    chain_arm = _arm_option(args)
+    if chain_arm is not None and getattr(args, "model", None):
+        raise UserError("--arm and --model both give the model; give one (the arm file holds "
+                        "each joint's effects)")
     try:
-        arm, eff = load_model_or_reference(getattr(args, "model", None))
+        if chain_arm is not None:
+            arm, eff = chain_arm, None
+        else:
+            arm, eff = load_model_or_reference(getattr(args, "model", None))
         loaded = load_case(args.data, arm=arm, effects=eff)
     except (ParameterError, MeasurementError) as exc:
         raise UserError(str(exc)) from None
@@ -374,6 +390,9 @@ def _fleet_mode(args: argparse.Namespace) -> bool:
     fleet = (len(args.data) > 1 or any(is_pattern(d) for d in args.data)
              or args.out is not None or args.scheduler is not None
              or args.workers is not None or args.no_reports)
+    if fleet and getattr(args, "arm", None) is not None:
+        raise UserError("--arm: a fleet (several files) is diagnosed with the 2-DOF model of "
+                        "--model; give one file with --arm")
     if not fleet:
         args.data = args.data[0]
     return fleet
@@ -471,6 +490,10 @@ def cmd_improve(args: argparse.Namespace) -> int:
             raise UserError(f"--add {e}: unknown effect; known: {', '.join(EFFECT_NAMES)}")
     if _fleet_mode(args):
         return cmd_fleet(args)
+    if getattr(args, "arm", None) is not None:
+        # the fit's free parameters, bounds and start values are the 2-DOF Effects' fields
+        raise UserError("improve --arm: improve fits the 2-DOF reference layout only for now; "
+                        "use --model (compare and diagnose take --arm)")
     data, arm, eff = _load_data_and_model(args)
     try:
         imp = fit_model(data, list(dict.fromkeys(args.add)), arm, eff)
@@ -586,6 +609,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("data", help="measurement file (.csv or .csv.gz, docs/measurements.md)")
     r.add_argument("--stop-time", type=float, default=None, help="seconds to replay (default: all)")
     r.add_argument("--out", default="out/replay", help="output folder (default out/replay)")
+    r.add_argument("--arm", default=None, metavar="ARM.toml", help=_ARM_HELP)
     r.set_defaults(func=cmd_replay)
     x = sub.add_parser("run", help="run a co-simulation scenario (.toml or .ssp)")
     x.add_argument("scenario", help="scenario file (scenarios/*.toml) or an SSP archive")
@@ -706,6 +730,8 @@ def build_parser() -> argparse.ArgumentParser:
                            help="fleet: only the table, no report per file")
         d.add_argument("--model", default=None, help="model file of your arm (TOML; default: "
                        "the reference arm)")
+        d.add_argument("--arm", default=None, metavar="ARM.toml",
+                       help=_ARM_HELP + "; the model is the arm file, with its joints' effects")
         d.add_argument("--json", default=None, help="write the result as JSON to this file")
         d.add_argument("--report", default=None, metavar="DIR",
                        help="write the verdict and its pictures as one HTML file, "

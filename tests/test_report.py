@@ -96,7 +96,7 @@ def test_report_is_one_file_rendered_from_the_findings(hidden, tmp_path, monkeyp
     data, f = hidden
     # nothing may be estimated, packed, analysed or fitted again while rendering
     for mod, name in ((compare_mod, "analyse"), (compare_mod, "estimate_signals"),
-                      (compare_mod, "pack"), (residuals_mod, "pack"),
+                      (compare_mod, "_model_state"), (residuals_mod, "pack"),
                       (residuals_mod, "estimate_signals"), (improve_mod, "_Problem"),
                       (improve_mod, "estimate_signals"), (diagnose_mod, "prepare")):
         monkeypatch.setattr(mod, name, _forbid)

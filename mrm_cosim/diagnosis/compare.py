@@ -13,7 +13,8 @@ Three views, all on the file's own input (the recorded ``tau_cmd``):
    std(y)``. The current is compared with ``clip(tau_cmd) / K_t`` (fit against its mean). With a
    ``tau_sensor_i`` column the predicted flexspline torque is compared too.
 2. **Equation-error residuals** (``residuals.residuals``), each channel in units of its sensor
-   noise level ``sqrt(NOISE_KAPPA) * noise_scale`` (so that pure sensor noise has unit RMS):
+   noise level ``sqrt(kappa) * noise_scale`` (so that pure sensor noise has unit RMS; ``kappa``
+   is derived per channel from the joints' sensor specifications, :func:`noise_kappa`):
    RMS and mean, whiteness (autocorrelation at lags 1..20 of the residual decimated by
    :data:`WHITE_DECIMATE` samples, the span of the two smoothing filters, so that filtered white
    noise is white again) and cross-correlation with the joint's ``tau_cmd`` (lags -20..20, positive
@@ -36,25 +37,50 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
+from mrm_cosim.arm import Arm
 from mrm_cosim.diagnosis.diagnose import DECIMATE, noise_scale
 from mrm_cosim.diagnosis.residuals import (
-    CHANNELS,
     SG_WINDOW,
     SMOOTH_WINDOW,
     Signals,
-    _dahl_states,
+    _model_state,
+    channels,
     estimate_signals,
+    modules,
+    noise_residual,
     residuals,
 )
-from mrm_cosim.params import ArmParams, Effects, pack
-from mrm_cosim.plant.dynamics import N_COARSE, N_SUB, simulate, transmission
+from mrm_cosim.params import EFFECT_PARAMS, ArmParams, Effects
+from mrm_cosim.plant import chain, dynamics
+from mrm_cosim.plant.dynamics import N_COARSE, N_SUB
 
-#: variance of pure sensor noise in each residual row over what ``noise_scale`` sees (first
-#: differences miss the noise's slow part). Measured on nominal data, per row (link 1, link 2,
-#: motor 1, motor 2, current 1, current 2): synthetic seeds 1-3 gave 0.97-1.57, 1.89-2.14,
-#: 2.84-3.39, 2.51-2.94, 1.94-2.06, 1.85-2.10; the independent reference experiment 0.99, 2.00,
-#: 3.12, 2.87, 1.98, 1.91.
-NOISE_KAPPA = np.array([1.2, 2.0, 3.0, 2.8, 2.0, 2.0])
+#: realizations of the sensor noise behind :func:`noise_kappa`: the quantization error of a
+#: slow signal is set by the random offset, so one realization's kappa scatters (nominal
+#: 20 s files: motor 2 from 2.4 to 4.6); the mean of several is steadier
+KAPPA_REALIZATIONS = 4
+
+
+def noise_kappa(data: dict[str, np.ndarray], arm: ArmParams | Arm, effects: Effects | None,
+                idx: np.ndarray, seed: int = 0) -> np.ndarray:
+    """Per channel, the variance of pure sensor noise in the residual over what
+    :func:`~mrm_cosim.diagnosis.diagnose.noise_scale` sees of it (first differences of the
+    decimated residual miss the noise's slow part).
+
+    Derived from each joint's sensor specification: the noise residual of
+    :func:`~mrm_cosim.diagnosis.residuals.noise_residual` (encoder steps ``2 pi / N``, current
+    noise ``sigma_i`` and ADC step ``lsb_i``) through the same decimation, averaged over
+    :data:`KAPPA_REALIZATIONS`. On nominal 2-DOF files it gives about 1.2, 2.0, 3.0, 2.8, 2.0,
+    2.0 (link 1, link 2, motor 1, motor 2, current 1, current 2), the ratios once measured on
+    the synthetic and the independent reference experiments.
+    """
+    drs = noise_residual(data, arm, effects, idx, seed=seed, realizations=KAPPA_REALIZATIONS)
+    k = [dr.var(axis=0) / noise_scale(dr - dr.mean(axis=0)) ** 2 for dr in drs]
+    return np.mean(k, axis=0)
+
+
+def _names(u: np.ndarray) -> tuple[str, ...]:
+    """The channel names of a residual array (3 channels per joint)."""
+    return channels(u.shape[1] // 3)
 
 #: length of one re-anchored prediction window (s)
 WINDOW = 0.1
@@ -117,8 +143,9 @@ def _fl(a) -> list:
 # 1 output error on re-anchored windows
 
 
-def window_predictions(data: dict[str, np.ndarray], arm: ArmParams, effects: Effects,
-                       sig: Signals | None = None, window: float = WINDOW) -> dict:
+def window_predictions(data: dict[str, np.ndarray], arm: ArmParams | Arm,
+                       effects: Effects | None, sig: Signals | None = None,
+                       window: float = WINDOW) -> dict:
     """Plant predictions restarted every ``window`` s from the smoothed state estimate.
 
     Returns arrays over the file's N samples: ``theta_i``, ``q_i``, ``tau_f_i`` (predicted,
@@ -126,14 +153,14 @@ def window_predictions(data: dict[str, np.ndarray], arm: ArmParams, effects: Eff
     first samples) and ``valid`` (False at sample 0 and where a window diverged).
     """
     sig = sig or estimate_signals(data)
-    p = pack(arm, effects)
+    nj = sig.n
+    p, x_est = _model_state(sig, arm, effects)
+    plant = chain if isinstance(arm, Arm) else dynamics  # the N-joint chain or the 2-DOF plant
     n = len(sig.t)
     w = max(1, int(round(window / sig.h)))
-    x_est = sig.x.copy()
-    x_est[:, 8:10] = _dahl_states(x_est, p, sig.h)
     tau = np.ascontiguousarray(sig.tau_cmd_raw)
-    pred = np.full((n, 10), np.nan)
-    tf = np.full((n, 2), np.nan)
+    pred = np.full((n, 5 * nj), np.nan)
+    tf = np.full((n, nj), np.nan)
     hold = np.zeros(n, dtype=int)
     valid = np.zeros(n, dtype=bool)
     pred[0] = x_est[0]
@@ -141,43 +168,46 @@ def window_predictions(data: dict[str, np.ndarray], arm: ArmParams, effects: Eff
     diverged = 0
     for k0 in starts:
         m = min(w, n - 1 - k0)
-        xs, tfs, done = simulate(x_est[k0].copy(), float(sig.t[k0]), tau[k0:k0 + m], p,
-                                 N_SUB, N_COARSE)
+        xs, tfs, done = plant.simulate(x_est[k0].copy(), float(sig.t[k0]), tau[k0:k0 + m], p,
+                                       N_SUB, N_COARSE)
         pred[k0 + 1:k0 + 1 + done] = xs[1:done + 1]
         tf[k0 + 1:k0 + 1 + done] = tfs[1:done + 1]
         valid[k0 + 1:k0 + 1 + done] = True
         hold[k0 + 1:k0 + 1 + m] = k0
         if done < m:
             diverged += 1
-    for j in range(2):
-        tf[0, j] = transmission(x_est[0], p, j, 0.0)[0]
+    for j in range(nj):
+        tf[0, j] = plant.transmission(x_est[0], p, j, 0.0)[0]
     out = {"starts": starts, "hold_k0": hold, "valid": valid, "window_samples": w,
            "n_diverged": diverged}
-    for j in range(2):
+    for j, mod in enumerate(modules(arm)):
         i = j + 1
         out[f"q_{i}"] = pred[:, j]
-        out[f"theta_{i}"] = pred[:, 2 + j]
-        out[f"torsion_{i}"] = pred[:, 2 + j] / arm.gamma - pred[:, j]
+        out[f"theta_{i}"] = pred[:, nj + j]
+        out[f"torsion_{i}"] = pred[:, nj + j] / mod.gamma - pred[:, j]
         out[f"tau_f_{i}"] = tf[:, j]
     return out
 
 
-def measured_signals(data: dict[str, np.ndarray], arm: ArmParams) -> dict[str, np.ndarray]:
+def measured_signals(data: dict[str, np.ndarray], arm: ArmParams | Arm
+                     ) -> dict[str, np.ndarray]:
     """Measured counterparts of the predicted signals (torsion as the dual encoders see it)."""
     out = {}
-    for i in (1, 2):
+    for i, mod in enumerate(modules(arm), start=1):
         th = np.asarray(data[f"theta_meas_{i}"], dtype=float)
         q = np.asarray(data[f"q_meas_{i}"], dtype=float)
         out[f"theta_meas_{i}"] = th
         out[f"q_meas_{i}"] = q
-        out[f"torsion_{i}"] = th / arm.gamma - q
+        out[f"torsion_{i}"] = th / mod.gamma - q
     return out
 
 
 #: (signal name, measured key, predicted key, unit)
 def _signal_table(data) -> list[tuple[str, str, str, str]]:
+    from mrm_cosim.diagnosis.residuals import joint_count
+
     rows = []
-    for i in (1, 2):
+    for i in range(1, joint_count(data) + 1):
         rows += [(f"theta_meas_{i}", f"theta_meas_{i}", f"theta_{i}", "rad (motor)"),
                  (f"q_meas_{i}", f"q_meas_{i}", f"q_{i}", "rad"),
                  (f"torsion_{i}", f"torsion_{i}", f"torsion_{i}", "rad (link)")]
@@ -209,9 +239,10 @@ def _window_fit(data, arm, pr: dict, meas: dict) -> dict:
         st["unit"] = unit
         st["reference"] = "hold the window's first measured value"
         sig_out[name] = st
-    for i in (1, 2):
+    for i, mod in enumerate(modules(arm), start=1):
         y = np.asarray(data[f"current_{i}"], dtype=float)
-        yhat = np.clip(np.asarray(data[f"tau_cmd_{i}"], float), -arm.tau_max, arm.tau_max) / arm.K_t
+        yhat = np.clip(np.asarray(data[f"tau_cmd_{i}"], float), -mod.tau_max,
+                       mod.tau_max) / mod.K_t
         st = _fit_stats(y, yhat, np.full_like(y, y.mean()))
         st["unit"] = "A"
         st["reference"] = "the measured mean"
@@ -286,7 +317,7 @@ def _rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(a * a))) if a.size else float("nan")
 
 
-def _local_noise(ud: np.ndarray, mask: np.ndarray, c: int) -> float:
+def _local_noise(ud: np.ndarray, mask: np.ndarray, c: int, kappa: np.ndarray) -> float:
     """Sensor-noise level (noise units) of channel ``c`` among the samples in ``mask``.
 
     As :func:`~mrm_cosim.diagnosis.diagnose.noise_scale`, from the first differences of
@@ -299,10 +330,10 @@ def _local_noise(ud: np.ndarray, mask: np.ndarray, c: int) -> float:
         return float("nan")
     d = np.diff(ud[:, c])[both]
     s = 1.4826 * float(np.median(np.abs(d - np.median(d)))) / math.sqrt(2.0)
-    return s * math.sqrt(NOISE_KAPPA[c])
+    return s * math.sqrt(kappa[c])
 
 
-def _ratio_regime(ud: np.ndarray, inside: np.ndarray, chans: list[int],
+def _ratio_regime(ud: np.ndarray, inside: np.ndarray, chans: list[int], kappa: np.ndarray,
                   outside: np.ndarray | None = None, min_samples: int = 20) -> dict:
     """Residual RMS inside a regime vs outside, per channel of a joint.
 
@@ -321,7 +352,7 @@ def _ratio_regime(ud: np.ndarray, inside: np.ndarray, chans: list[int],
     worst = None
     for c in chans:
         ri, ro = _rms(ud[inside, c]), _rms(ud[outside, c])
-        ni, no = _local_noise(ud, inside, c), _local_noise(ud, outside, c)
+        ni, no = _local_noise(ud, inside, c, kappa), _local_noise(ud, outside, c, kappa)
         ok = (inside.sum() >= min_samples and outside.sum() >= min_samples and ro > 0
               and ni > 0 and no > 0)
         r_loc = (ri / ni) / (ro / no) if ok else float("nan")
@@ -330,7 +361,7 @@ def _ratio_regime(ud: np.ndarray, inside: np.ndarray, chans: list[int],
         shift = abs(float(ud[inside, c].mean() - ud[outside, c].mean())) if ok else 0.0
         total = _rms(ud[inside | outside, c])
         shift_rel = shift / total if total > 0 else 0.0
-        per[CHANNELS[c]] = {"rms_inside": _f(ri), "rms_outside": _f(ro),
+        per[_names(ud)[c]] = {"rms_inside": _f(ri), "rms_outside": _f(ro),
                             "mean_inside": _f(ud[inside, c].mean()) if ok else None,
                             "mean_outside": _f(ud[outside, c].mean()) if ok else None,
                             "mean_shift": _f(shift), "mean_shift_relative": _f(shift_rel),
@@ -341,7 +372,7 @@ def _ratio_regime(ud: np.ndarray, inside: np.ndarray, chans: list[int],
                                               and shift_rel > MEAN_SHIFT_RELATIVE))
         key = (hit, ratio if ok else -1.0)
         if ok and (worst is None or key > worst[0]):
-            worst = (key, CHANNELS[c])
+            worst = (key, _names(ud)[c])
     res = {"fraction_inside": _f(inside.mean()), "channels": per}
     if worst is not None:
         (hit, _), worst = worst
@@ -387,13 +418,13 @@ def _periodicity(u_full: np.ndarray, theta: np.ndarray, chans: list[int]) -> dic
         side = max(half[n_top, k], half[n_top + 1, k])
         contrast = float(p[n_top] / side) if side > 0 else float("inf")
         amp = 2.0 * math.sqrt(p[n_top])
-        per[CHANNELS[c]] = {"top_harmonic": n_top + 1, "ratio": _f(ratio),
+        per[_names(u_full)[c]] = {"top_harmonic": n_top + 1, "ratio": _f(ratio),
                             "contrast": _f(min(contrast, 1e12)),
                             "amplitude_noise_units": _f(amp), "power": _fl(p)}
         hit = ratio > PERIODIC_FLAG and contrast > PERIODIC_CONTRAST and amp >= PERIODIC_MIN_AMP
         key = (hit, ratio if hit else amp)
         if best is None or key > best[0]:
-            best = (key, CHANNELS[c])
+            best = (key, _names(u_full)[c])
     b = per[best[1]]
     return {"worst_channel": best[1], "top_harmonic": b["top_harmonic"], "ratio": b["ratio"],
             "contrast": b["contrast"], "amplitude_noise_units": b["amplitude_noise_units"],
@@ -434,7 +465,7 @@ def _drift(t: np.ndarray, u: np.ndarray, w: np.ndarray, chans: list[int]) -> dic
         sl, p = _trend(t, y)
         sl_f, p_f = _trend(t, y * s)
         first, last = blocks[0], blocks[-1]
-        per[CHANNELS[c]] = {
+        per[_names(u)[c]] = {
             "block_mean": [_f(y[b].mean()) for b in blocks],
             "block_rms": [_f(_rms(y[b])) for b in blocks],
             "block_mean_along_motion": [_f((y * s)[b].mean()) for b in blocks],
@@ -451,7 +482,7 @@ def _drift(t: np.ndarray, u: np.ndarray, w: np.ndarray, chans: list[int]) -> dic
             hit = pv < DRIFT_ALPHA and change >= DRIFT_MIN_CHANGE
             key = (hit, change if hit else -pv)
             if best is None or key > best[0]:
-                best = (key, CHANNELS[c], kind, slope, pv, change)
+                best = (key, _names(u)[c], kind, slope, pv, change)
     (hit, _), ch, kind, slope, pv, change = best
     return {"worst_channel": ch, "trend": kind, "slope_per_s": _f(slope), "p_value": _f(pv),
             "change_over_file": _f(change), "ratio": per[ch]["ratio_last_first"],
@@ -495,7 +526,7 @@ def _failure_windows(t: np.ndarray, u: np.ndarray, lo: int, hi: int) -> dict:
         k = s + int(np.argmax(score[s:e]))
         wins.append({"start": _f(t[lo + s]), "end": _f(t[lo + e - 1]),
                      "duration": _f((e - s) * h), "peak": _f(score[k]),
-                     "peak_time": _f(t[lo + k]), "channel": CHANNELS[chan[k]]})
+                     "peak_time": _f(t[lo + k]), "channel": _names(u)[chan[k]]})
     n_all = len(wins)
     total = sum(w["duration"] for w in wins)
     if len(wins) > MAX_WINDOWS:
@@ -503,11 +534,11 @@ def _failure_windows(t: np.ndarray, u: np.ndarray, lo: int, hi: int) -> dict:
                       key=lambda w: w["start"])
     per_chan = {}
     for c in range(u.shape[1]):
-        per_chan[CHANNELS[c]] = sum(1 for w in wins if w["channel"] == CHANNELS[c])
+        per_chan[_names(u)[c]] = sum(1 for w in wins if w["channel"] == _names(u)[c])
     return {"threshold_noise_units": FAIL_THRESHOLD, "min_duration_s": MIN_FAIL_DURATION,
             "merge_gap_s": MERGE_GAP, "n_windows": n_all, "windows_listed": len(wins),
             "fraction_of_time": _f(total / max((hi - lo) * h, h)),
-            "fraction_of_time_outside_band_per_channel": dict(zip(CHANNELS, _fl(frac_chan),
+            "fraction_of_time_outside_band_per_channel": dict(zip(_names(u), _fl(frac_chan),
                                                                   strict=True)),
             "windows_by_peak_channel": per_chan, "windows": wins}
 
@@ -526,21 +557,26 @@ class Analysis:
     sig: Signals
     pred: dict  # :func:`window_predictions`
     meas: dict  # :func:`measured_signals`
-    r: np.ndarray  # N x 6 smoothed residuals (raw units)
-    u: np.ndarray  # N x 6 residuals in noise levels, mean removed
+    r: np.ndarray  # N x 3n smoothed residuals (raw units), n joints
+    u: np.ndarray  # N x 3n residuals in noise levels, mean removed
     idx: np.ndarray  # decimated samples of the statistics
     lo: int  # first and last (exclusive) sample of the statistics
     hi: int
     noise: np.ndarray  # per-channel noise level (raw units)
-    tau_f: np.ndarray  # model flexspline torque at ``idx`` (len(idx) x 2)
-    w: np.ndarray  # N x 2 joint speed theta_dot / gamma
-    arm: ArmParams
-    effects: Effects
+    tau_f: np.ndarray  # model flexspline torque at ``idx`` (len(idx) x n)
+    w: np.ndarray  # N x n joint speed theta_dot / gamma
+    arm: ArmParams | Arm  # the 2-DOF model, or an N-joint arm (its effects per joint)
+    effects: Effects | None  # None with an Arm
 
 
-def analyse(data: dict[str, np.ndarray], arm: ArmParams | None = None,
+def analyse(data: dict[str, np.ndarray], arm: ArmParams | Arm | None = None,
             effects: Effects | None = None) -> Analysis:
     """Fit, residual statistics, failure windows and regimes of ``(arm, effects)`` on ``data``.
+
+    ``arm`` is the 2-DOF :class:`~mrm_cosim.params.ArmParams` (default: the reference arm)
+    with ``effects``, or an N-joint :class:`~mrm_cosim.arm.Arm` carrying its effects per
+    joint, for a file with columns ``_1.._N``: then the windows run the chain and the
+    channels and regimes are per joint.
 
     Returns
     -------
@@ -549,11 +585,11 @@ def analyse(data: dict[str, np.ndarray], arm: ArmParams | None = None,
     """
     t_start = _time.perf_counter()
     arm = (arm or ArmParams()).validate()
-    effects = (effects or Effects()).validate()
+    effects = None if isinstance(arm, Arm) else (effects or Effects()).validate()
     sig = estimate_signals(data)
     n = len(sig.t)
+    nj = sig.n
     t = sig.t
-    p = pack(arm, effects)
 
     # 1 windows
     pr = window_predictions(data, arm, effects, sig)
@@ -568,7 +604,8 @@ def analyse(data: dict[str, np.ndarray], arm: ArmParams | None = None,
     mean = r[lo:hi].mean(axis=0)
     rd = r[idx] - mean
     scale = noise_scale(rd)
-    noise = scale * np.sqrt(NOISE_KAPPA)
+    kappa = noise_kappa(data, arm, effects, idx)
+    noise = scale * np.sqrt(kappa)
     u = (r - mean) / noise  # full rate, noise units
     ud = u[idx]
     iw = np.arange(lo, hi, WHITE_DECIMATE)
@@ -577,8 +614,8 @@ def analyse(data: dict[str, np.ndarray], arm: ArmParams | None = None,
     lags = list(range(1, N_LAGS + 1))
     clags = list(range(-N_LAGS, N_LAGS + 1))
     eq = {}
-    for c, name in enumerate(CHANNELS):
-        j = c % 2
+    for c, name in enumerate(channels(nj)):
+        j = c % nj
         acf = _acf(u[iw, c], N_LAGS)
         xw, rw = _prewhiten(sig.tau_cmd[iw, j], u[iw, c])
         ccf = _ccf(rw, xw, N_LAGS)
@@ -598,35 +635,37 @@ def analyse(data: dict[str, np.ndarray], arm: ArmParams | None = None,
 
     # 3 failures and regimes
     fails = _failure_windows(t, u, lo, hi)
-    x_est = sig.x.copy()
-    x_est[:, 8:10] = _dahl_states(x_est, p, sig.h)
-    tau_f = np.array([[transmission(x_est[k], p, j, 0.0)[0] for j in range(2)] for k in idx])
-    w_all = sig.x[:, 6:8] / arm.gamma
+    p, x_est = _model_state(sig, arm, effects)
+    trans = chain.transmission if isinstance(arm, Arm) else dynamics.transmission
+    tau_f = np.array([[trans(x_est[k], p, j, 0.0)[0] for j in range(nj)] for k in idx])
+    gamma = np.array([m.gamma for m in modules(arm)])
+    w_all = sig.x[:, 3 * nj:4 * nj] / gamma
     w = w_all[idx]
-    q = sig.x[idx, 0:2]
+    q = sig.x[idx, 0:nj]
     guard_j = [_near_reversal(w_all[:, j], int(round(REVERSAL_GUARD / sig.h)))[idx]
-               for j in range(2)]
-    guard = guard_j[0] | guard_j[1]
+               for j in range(nj)]
+    guard = np.logical_or.reduce(guard_j)
     regimes = {}
     flagged = []
-    for j in range(2):
-        chans = [j, 2 + j, 4 + j]
+    for j in range(nj):
+        chans = [j, nj + j, 2 * nj + j]
         aw = np.abs(w[:, j])
         at = np.abs(tau_f[:, j])
         ok = ~guard
         reg = {}
         slow = aw < REVERSAL_SPEED
-        reg["reversal"] = _ratio_regime(ud, ok & slow, chans, ok & ~slow)
+        reg["reversal"] = _ratio_regime(ud, ok & slow, chans, kappa, ok & ~slow)
         reg["reversal"]["definition"] = (f"|w_{j + 1}| < {REVERSAL_SPEED:g} rad/s, beyond "
                                          f"{REVERSAL_GUARD * 1e3:g} ms of a reversal")
-        reg["reversal"]["at_reversal_rms"] = {CHANNELS[c]: _f(_rms(ud[guard_j[j], c]))
+        reg["reversal"]["at_reversal_rms"] = {_names(ud)[c]: _f(_rms(ud[guard_j[j], c]))
                                               for c in chans}
         t25, t75 = np.quantile(at[ok], [0.25, 0.75])
-        reg["high_torque"] = _ratio_regime(ud, ok & (at >= t75), chans, outside=ok & (at <= t25))
+        reg["high_torque"] = _ratio_regime(ud, ok & (at >= t75), chans, kappa,
+                                           outside=ok & (at <= t25))
         reg["high_torque"]["definition"] = (f"|tau_f_{j + 1}| >= {t75:.3g} Nm (top quartile) vs "
                                             f"<= {t25:.3g} Nm (bottom quartile)")
         s75 = float(np.quantile(aw[ok], 0.75))
-        reg["high_speed"] = _ratio_regime(ud, ok & (aw >= s75), chans, ok & (aw < s75))
+        reg["high_speed"] = _ratio_regime(ud, ok & (aw >= s75), chans, kappa, ok & (aw < s75))
         reg["high_speed"]["definition"] = f"|w_{j + 1}| >= {s75:.3g} rad/s (top quartile)"
         qj = q[:, j]
         q33, q67 = np.quantile(qj[ok], [1 / 3, 2 / 3])
@@ -634,9 +673,9 @@ def analyse(data: dict[str, np.ndarray], arm: ArmParams | None = None,
                            ("position_mid", (qj >= q33) & (qj < q67),
                             f"{q33:.3g} <= q_{j + 1} < {q67:.3g} rad"),
                            ("position_high", qj >= q67, f"q_{j + 1} >= {q67:.3g} rad")):
-            reg[nm] = _ratio_regime(ud, ok & m, chans, ok & ~m)
+            reg[nm] = _ratio_regime(ud, ok & m, chans, kappa, ok & ~m)
             reg[nm]["definition"] = txt + " (tercile)"
-        reg["motor_angle_periodicity"] = _periodicity(u[lo:hi], sig.x[lo:hi, 2 + j], chans)
+        reg["motor_angle_periodicity"] = _periodicity(u[lo:hi], sig.x[lo:hi, nj + j], chans)
         reg["motor_angle_periodicity"]["definition"] = (
             f"residual power at harmonics 1..{N_HARMONICS} of theta_{j + 1} vs their average")
         reg["drift"] = _drift(t[idx][ok], ud[ok], w[ok, j], chans)
@@ -657,7 +696,7 @@ def analyse(data: dict[str, np.ndarray], arm: ArmParams | None = None,
         "samples": n,
         "duration_s": _f(t[-1] - t[0]),
         "sample_period_s": _f(sig.h),
-        "model": {"m_p": _f(arm.m_p), "effects": effects.active()},
+        "model": {"m_p": _f(arm.m_p), "effects": active_effects(arm, effects)},
         "window_fit": {
             "window_s": _f(pr["window_samples"] * sig.h),
             "n_windows": len(pr["starts"]),
@@ -668,9 +707,10 @@ def analyse(data: dict[str, np.ndarray], arm: ArmParams | None = None,
             "signals": wfit,
         },
         "equation_error": {
-            "channels": list(CHANNELS),
-            "units": "noise levels: sqrt(NOISE_KAPPA) * noise_scale of the decimated residual",
+            "channels": list(channels(nj)),
+            "units": "noise levels: sqrt(kappa) * noise_scale of the decimated residual",
             "noise_level": _fl(noise),
+            "noise_kappa": _fl(kappa),
             "white_decimate_samples": WHITE_DECIMATE,
             "n_effective": n_eff,
             "per_channel": eq,
@@ -688,7 +728,19 @@ def analyse(data: dict[str, np.ndarray], arm: ArmParams | None = None,
                     noise=noise, tau_f=tau_f, w=w_all, arm=arm, effects=effects)
 
 
-def compare(data: dict[str, np.ndarray], arm: ArmParams | None = None,
+def active_effects(arm: ArmParams | Arm, effects: Effects | None) -> list[str]:
+    """Names of the model's effects that are on (on any joint; ``payload`` excluded)."""
+    if not isinstance(arm, Arm):
+        return (effects or Effects()).active()
+    from mrm_cosim.arm import Joint
+
+    off = Joint()
+    return [name for name, stems in EFFECT_PARAMS.items()
+            if any(s != "m_p" and getattr(jt, s) != getattr(off, s)
+                   for jt in arm.joints for s in stems)]
+
+
+def compare(data: dict[str, np.ndarray], arm: ArmParams | Arm | None = None,
             effects: Effects | None = None) -> dict:
     """How well ``(arm, effects)`` fits ``data``, per signal, and where it fails (JSON-ready)."""
     return analyse(data, arm, effects).result

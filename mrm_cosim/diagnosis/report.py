@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from mrm_cosim.diagnosis.compare import FAIL_THRESHOLD, REVERSAL_SPEED, Analysis
-from mrm_cosim.diagnosis.residuals import CHANNELS
+from mrm_cosim.diagnosis.residuals import CHANNELS, channels, modules
 from mrm_cosim.diagnosis.verdict import EVERYWHERE, Findings, Verdict, verdict
 
 _NBINS = 30
@@ -117,16 +117,26 @@ _FIT_ROWS = [("q_meas_{i}", "q_{i}", "link angle q_{i}", 1.0, "mrad", 1e3),
              ("torsion_{i}", "torsion_{i}", "torsion theta_{i}/gamma - q_{i}", 1.0, "mrad", 1e3)]
 
 
+def _gamma(an: Analysis, j: int) -> float:
+    """Joint j's (0-based) reduction ratio in the model."""
+    return modules(an.arm)[j].gamma
+
+
+def _width(an: Analysis) -> float:
+    """Figure width (in): 6 per joint column, as the 2-DOF figures' 12."""
+    return 6.0 * max(an.sig.n, 2)
+
+
 def _fig_fit(an: Analysis) -> bytes:
     """Prediction error of the re-anchored windows over the whole file."""
     plt = _plt()
     res, t = an.result, an.sig.t
     valid = an.pred["valid"]
-    fig, axes = plt.subplots(3, 2, figsize=(12, 8), sharex=True)
-    for j in range(2):
+    fig, axes = plt.subplots(3, an.sig.n, figsize=(_width(an), 8), sharex=True, squeeze=False)
+    for j in range(an.sig.n):
         i = j + 1
         for r, (mk, pk, lab, f, unit, uf) in enumerate(_FIT_ROWS):
-            f = 1.0 / an.arm.gamma if f is None else f
+            f = 1.0 / _gamma(an, j) if f is None else f
             ax = axes[r, j]
             e = np.where(valid, f * (an.meas[mk.format(i=i)] - an.pred[pk.format(i=i)]), np.nan)
             ax.plot(t, uf * e, color="tab:blue", lw=0.5)
@@ -163,11 +173,12 @@ def _fig_zoom(an: Analysis) -> tuple[bytes, tuple[float, float]]:
     res, t = an.result, an.sig.t
     t0, t1 = zoom_span(res, t)
     m = (t >= t0) & (t <= t1)
-    fig, axes = plt.subplots(3, 2, figsize=(12, 7.5), sharex=True)
-    for j in range(2):
+    fig, axes = plt.subplots(3, an.sig.n, figsize=(_width(an), 7.5), sharex=True,
+                             squeeze=False)
+    for j in range(an.sig.n):
         i = j + 1
         for r, (mk, pk, lab, f, _unit, _uf) in enumerate(_FIT_ROWS):
-            f = 1.0 / an.arm.gamma if f is None else f
+            f = 1.0 / _gamma(an, j) if f is None else f
             ax = axes[r, j]
             scale = 1e3 if r == 2 else 1.0
             ax.plot(t[m], scale * f * an.meas[mk.format(i=i)][m], color="0.2", lw=1.0,
@@ -196,11 +207,13 @@ def _scatter_grid(an: Analysis, title: str, xlabel: str, xfun, by_sign: bool = T
     """
     plt = _plt()
     idx = an.idx
-    fig, axes = plt.subplots(2, 2, figsize=(12, 7.5))
-    for j in range(2):
+    nj = an.sig.n
+    names = channels(nj)
+    fig, axes = plt.subplots(2, nj, figsize=(_width(an), 7.5), squeeze=False)
+    for j in range(nj):
         x = xfun(j)
         w = an.w[idx, j]
-        for r, c in enumerate((j, 2 + j)):
+        for r, c in enumerate((j, nj + j)):
             ax = axes[r, j]
             y = an.u[idx, c]
             if by_sign:
@@ -216,7 +229,7 @@ def _scatter_grid(an: Analysis, title: str, xlabel: str, xfun, by_sign: bool = T
             _band(ax)
             lim = max(5.0, float(np.nanpercentile(np.abs(y), 99.5)) * 1.1)
             ax.set_ylim(-lim, lim)
-            ax.set_title(f"{CHANNELS[c]}", fontsize=9)
+            ax.set_title(f"{names[c]}", fontsize=9)
             ax.set_xlabel(xlabel.format(i=j + 1))
             ax.set_ylabel("residual (noise levels)")
             ax.legend(fontsize=7, loc="upper right")
@@ -231,12 +244,13 @@ def _fig_time(an: Analysis) -> bytes:
     t = an.sig.t
     lo, hi = an.lo, an.hi
     res = an.result
-    fig, axes = plt.subplots(3, 2, figsize=(12, 8.5), sharex=True)
+    nj = an.sig.n
+    fig, axes = plt.subplots(3, nj, figsize=(_width(an), 8.5), sharex=True, squeeze=False)
     blocks = np.array_split(np.arange(lo, hi), 10)
     edges = [t[b[0]] for b in blocks] + [t[blocks[-1][-1]]]
-    for c, name in enumerate(CHANNELS):
-        ax = axes[c // 2, c % 2]
-        w = an.w[:, c % 2]
+    for c, name in enumerate(channels(nj)):
+        ax = axes[c // nj, c % nj]
+        w = an.w[:, c % nj]
         ax.plot(t[lo:hi], an.u[lo:hi, c], lw=0.5, color="0.55")
         _band(ax)
         _shade(ax, res)
@@ -252,7 +266,7 @@ def _fig_time(an: Analysis) -> bytes:
         ax.set_title(f"{name}: RMS {_n(st['rms_noise_units']):.2f} noise levels "
                      f"(noise level {_n(st['noise_level']):.3g} {st['unit']})", fontsize=9)
         ax.set_ylabel("residual (noise levels)")
-        if c >= 4:
+        if c >= 2 * nj:
             ax.set_xlabel("time (s)")
     axes[0, 0].legend(fontsize=7, loc="upper right")
     fig.suptitle("Equation-error residuals over the whole file (grey; green: noise band)\n"
@@ -264,10 +278,10 @@ def _fig_time(an: Analysis) -> bytes:
 def _fig_torque(an: Analysis, tau_sensor: dict[str, np.ndarray]) -> bytes:
     plt = _plt()
     idx = an.idx
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
-    for j in range(2):
+    fig, axes = plt.subplots(1, an.sig.n, figsize=(_width(an), 5), squeeze=False)
+    for j in range(an.sig.n):
         i = j + 1
-        ax = axes[j]
+        ax = axes[0, j]
         tors = 1e3 * an.meas[f"torsion_{i}"][idx]
         ax.plot(tors, an.tau_f[:, j], ".", ms=1.5, color="tab:blue",
                 label="model torque phi^-1(measured torsion)")
@@ -290,13 +304,13 @@ def _fig_torque(an: Analysis, tau_sensor: dict[str, np.ndarray]) -> bytes:
 
 def _fig_regimes(an: Analysis) -> bytes:
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
-    for j in range(2):
+    fig, axes = plt.subplots(1, an.sig.n, figsize=(_width(an), 4.5), squeeze=False)
+    for j in range(an.sig.n):
         reg = an.result["regimes"][f"joint_{j + 1}"]
         names = [k for k in reg if k not in ("motor_angle_periodicity", "drift")]
         vals = [reg[k]["ratio"] or 0.0 for k in names]
         cols = ["tab:red" if reg[k]["flagged"] else "tab:blue" for k in names]
-        ax = axes[j]
+        ax = axes[0, j]
         ax.barh(names, vals, color=cols)
         ax.axvline(1.0, color="k", lw=0.8)
         ax.axvline(an.result["thresholds"]["ratio_flag"], color="tab:red", ls="--", lw=0.8)
@@ -474,7 +488,7 @@ def render_html(f: Findings, data: dict[str, np.ndarray] | None = None) -> str:
                 "Coulomb/viscous steps and slopes, Stribeck near zero)"),
         _figure(_scatter_grid(an, "Residual vs motor angle modulo one revolution",
                               "motor angle theta_{i} mod 2 pi (rad)",
-                              lambda j: np.mod(an.sig.x[idx, 2 + j], 2 * np.pi)),
+                              lambda j: np.mod(an.sig.x[idx, an.sig.n + j], 2 * np.pi)),
                 "residual_vs_motor_angle", "residuals vs motor angle modulo one revolution, "
                 "per direction of motion (cogging, kinematic error)"),
         _figure(_scatter_grid(an, "Residual vs joint position", "joint position q_{i} (rad)",

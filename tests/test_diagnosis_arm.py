@@ -1,0 +1,113 @@
+"""Measurements and diagnosis for an N-joint arm of an arm file (issue 13 part 4).
+
+The 3-joint round trip runs the tools as a user does (``synth --arm``, ``compare --arm``,
+``diagnose --arm``) on a short file; the 2-DOF path is checked to be unchanged by comparing its
+residuals with the chain's for the reference arm. Rates (right effect first, ``none`` on nominal
+data) are benchmarks/diagnosis_table.py's ``--arm``, not unit tests.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mrm_cosim.arm import Arm, load_arm
+from mrm_cosim.cli import main
+from mrm_cosim.diagnosis.residuals import channels, estimate_signals, noise_level, residuals
+from mrm_cosim.diagnosis.synth import effect_values, synthesize, trajectory
+from mrm_cosim.params import ArmParams, Effects
+
+ARM3 = Path(__file__).parents[1] / "mrm_cosim" / "data" / "arms" / "example_3joint.toml"
+
+
+def test_the_first_two_joints_of_an_n_joint_excitation_are_the_2dof_one():
+    t = np.arange(3000) * 1e-3
+    np.testing.assert_array_equal(trajectory(t, 5, 3)[:, :2], trajectory(t, 5))
+    fields, _ = effect_values("cogging", 1.0, 3)
+    assert {k for k in fields if k.startswith("cog_A")} == {"cog_A_1", "cog_A_2", "cog_A_3"}
+
+
+@pytest.fixture(scope="module")
+def data_2dof():
+    return synthesize(["hysteresis", "cogging"], seed=2, duration=1.5)
+
+
+def test_chain_residuals_equal_the_2dof_ones_for_the_reference_arm(data_2dof):
+    """The N-joint residual (chain kernels, the chain's A(q)) of the reference arm equals the
+    2-DOF one to 1e-9 of each channel's range, with effects on (hysteresis states, cogging,
+    Stribeck, payload, inertia), and so does the noise level derived from the sensors."""
+    sig = estimate_signals(data_2dof)
+    f = {**effect_values("hysteresis")[0], **effect_values("stribeck")[0],
+         **effect_values("inertia")[0], **effect_values("cogging")[0]}
+    arm, eff = ArmParams(m_p=0.2), Effects(**f)
+    for band in (0.0, 0.001):
+        r2 = residuals(sig, arm, eff, speed_band=band)
+        rc = residuals(sig, Arm.from_params(arm, eff), speed_band=band)
+        assert rc.shape == r2.shape == (len(sig.t), 6)
+        np.testing.assert_allclose(rc, r2, rtol=0, atol=1e-9 * float(np.abs(r2).max()))
+    np.testing.assert_allclose(noise_level(data_2dof, Arm.from_params(ArmParams())),
+                               noise_level(data_2dof, ArmParams()), rtol=1e-9)
+
+
+def test_an_arm_carries_its_own_effects(data_2dof):
+    sig = estimate_signals(data_2dof)
+    with pytest.raises(ValueError, match="an Arm carries its effects per joint"):
+        residuals(sig, Arm.from_params(), Effects(cog_A_1=0.001))
+    with pytest.raises(ValueError, match="the data have 2 joints, the arm 3"):
+        residuals(sig, load_arm(ARM3))
+
+
+def test_three_joint_round_trip(tmp_path, capsys):
+    """synth -> compare -> diagnose with --arm on a 3 s file of a 3-joint arm with cogging on
+    every joint: 9 channels, the periodicity flagged at the cogging's harmonic and cogging
+    named first."""
+    f = tmp_path / "arm3.csv"
+    assert main(["synth", "--arm", str(ARM3), "--effect", "cogging", "--duration", "3",
+                 "--seed", "1", "-o", str(f)]) == 0
+    header = f.read_text().splitlines()[0].split(",")
+    assert header[:4] == ["time", "q_ref_1", "q_ref_2", "q_ref_3"] and "q_meas_3" in header
+    cj = tmp_path / "c.json"
+    assert main(["compare", str(f), "--arm", str(ARM3), "--json", str(cj)]) == 0
+    comp = json.loads(cj.read_text())  # the result of compare, with its verdict
+    assert comp["equation_error"]["channels"] == list(channels(3))
+    assert len(comp["equation_error"]["noise_kappa"]) == 9
+    assert set(comp["regimes"]) == {"joint_1", "joint_2", "joint_3"}
+    periodic = [g for g in comp["flagged"] if g["regime"] == "motor_angle_periodicity"]
+    assert periodic and all(g["harmonic"] == 6 for g in periodic), comp["flagged"]
+    dj = tmp_path / "d.json"
+    assert main(["diagnose", str(f), "--arm", str(ARM3), "--json", str(dj),
+                 "--report", str(tmp_path / "rep")]) == 0
+    assert "cogging" in (tmp_path / "rep" / "index.html").read_text()
+    diag = json.loads(dj.read_text())
+    assert diag["missing_effects"][0] == "cogging", diag["missing_effects"]
+    assert len(diag["fit"]["residual_scale"]) == 9
+    capsys.readouterr()
+
+
+def _refused(capsys, args, pattern):
+    rc = main([str(a) for a in args])
+    err = [x for x in capsys.readouterr().err.splitlines() if x.strip()]
+    assert rc == 2 and len(err) == 1, err
+    assert re.search(pattern, err[0]), err[0]
+
+
+def test_the_tools_check_the_file_against_the_arm(tmp_path, capsys):
+    f = tmp_path / "arm3.csv"
+    assert main(["synth", "--arm", str(ARM3), "--duration", "1", "-o", str(f)]) == 0
+    capsys.readouterr()
+    _refused(capsys, ["diagnose", f], r"arm3\.csv: line 1 \(header\): column 'q_ref_3' is for "
+                                      r"joint 3, but the arm has 2 joints")
+    _refused(capsys, ["replay", f, "--out", tmp_path / "r"],
+             r"column 'q_ref_3' is for joint 3, but the arm has 2 joints")
+    _refused(capsys, ["compare", f, "--arm", ARM3, "--model", ARM3],
+             r"--arm and --model both give the model")
+    _refused(capsys, ["improve", f, "--arm", ARM3, "--add", "cogging"],
+             r"improve --arm: improve fits the 2-DOF reference layout only")
+    _refused(capsys, ["synth", "--arm", tmp_path / "none.toml", "-o", tmp_path / "x.csv"],
+             r"none\.toml")
+    _refused(capsys, ["diagnose", f, "--arm", ARM3],
+             r"arm3\.csv: 1 s of data .*the diagnosis needs at least 2 s")
