@@ -82,10 +82,11 @@ def test_three_joint_round_trip(tmp_path, capsys):
     assert main(["diagnose", str(f), "--arm", str(ARM3), "--json", str(dj),
                  "--report", str(tmp_path / "rep")]) == 0
     assert "cogging" in (tmp_path / "rep" / "index.html").read_text()
+    out = capsys.readouterr().out
+    assert "missing: cogging" in out and "improve --add" not in out, out
     diag = json.loads(dj.read_text())
     assert diag["missing_effects"][0] == "cogging", diag["missing_effects"]
     assert len(diag["fit"]["residual_scale"]) == 9
-    capsys.readouterr()
 
 
 def _refused(capsys, args, pattern):

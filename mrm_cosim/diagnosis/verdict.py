@@ -305,6 +305,11 @@ def verdict(f: Findings) -> Verdict:
         v.hint = ("`mrm-cosim diagnose` names the missing effect" if fails
                   else "nothing to diagnose")
     elif f.improvement is None and f.diagnosis and f.diagnosis["missing_effects"] != ["none"]:
-        v.hint = ("`mrm-cosim improve --add " + " --add ".join(f.diagnosis["missing_effects"])
-                  + "` fits it and scores it on held-out data")
+        if f.analysis.sig.n != 2:
+            # improve fits the 2-DOF layout only (the CLI refuses improve --arm)
+            v.hint = ("set the effect's parameters in the arm file's [[joint]] tables and "
+                      "compare again (improve does not fit N-joint arms yet)")
+        else:
+            v.hint = ("`mrm-cosim improve --add " + " --add ".join(f.diagnosis["missing_effects"])
+                      + "` fits it and scores it on held-out data")
     return v
