@@ -3,8 +3,7 @@ speed for the 3- and 6-joint example arms, and the reference arm's scenario agai
 ``scenarios/paper_2dof.toml``.
 
 Run: ``.venv/bin/python benchmarks/arm_closed_loop.py [--seconds 10] [--arm FILE ...]``.
-For each arm (default ``example_3joint.toml``; the same arm with a shoulder module sized for its
-load, :data:`SIZED_SHOULDER`, written next to the FMUs; ``example_6joint.toml``) it builds the FMUs
+For each arm (default ``example_3joint.toml`` and ``example_6joint.toml``) it builds the FMUs
 (``mrm-cosim build --arm``), writes the scenario (:func:`mrm_cosim.cosim.generate.write_scenario`)
 in both stepping orders, runs it with the project's master and prints, per joint, the largest
 ``|q_i - q_d_i|`` after 2 s and the largest command as a fraction of ``tau_max``, and the
@@ -35,36 +34,6 @@ REPO = Path(__file__).resolve().parents[1]
 TRACK_TARGET = 5e-4
 SPEED_TARGET = 5.0
 SETTLE = 2.0
-#: example_3joint.toml's shoulder as a module of twice the reference rotor, the rest scaled with
-#: it (docs/arm_file.md, "Sizing the modules for the closed loop"): load ratio 9.6 -> 4.8
-SIZED_SHOULDER = """
-[module.shoulder]   # twice the reference rotor; stiffness, friction and torque scaled with it
-gamma = 100.0
-I_m = 8.0e-6
-k_f0 = 5000.0
-c_f = 0.125
-k_w0 = 1.0
-c_w = 50.0
-f_c = 0.008
-f_s = 0.004
-b = 0.008
-K_t = 0.07
-tau_max = 0.24
-"""
-
-
-def sized_3joint(work: Path) -> Path:
-    """example_3joint.toml with :data:`SIZED_SHOULDER` at joint 1."""
-    text = (ARMS / "example_3joint.toml").read_text()
-    first = '[[joint]]           # shoulder\nmodule = "csf11"'
-    assert first in text, "example_3joint.toml changed: update SIZED_SHOULDER"
-    text = text.replace(first, '[[joint]]           # shoulder\nmodule = "shoulder"')
-    text = text.replace("[module.wrist]", SIZED_SHOULDER.strip() + "\n\n[module.wrist]")
-    p = work / "example_3joint_sized.toml"
-    p.write_text(text.replace('name = "example_3joint"', 'name = "example_3joint_sized"'))
-    return p
-
-
 def run_arm(arm_file: Path, seconds: float, work: Path) -> None:
     arm = load_arm(arm_file)
     fmus = work / arm_file.stem
@@ -125,8 +94,7 @@ def main() -> None:
     args = ap.parse_args()
     speed = machine_ms()
     with tempfile.TemporaryDirectory() as tmp:
-        arms = args.arm or [ARMS / "example_3joint.toml", sized_3joint(Path(tmp)),
-                            ARMS / "example_6joint.toml"]
+        arms = args.arm or [ARMS / "example_3joint.toml", ARMS / "example_6joint.toml"]
         for arm_file in arms:
             run_arm(arm_file, args.seconds, Path(tmp))
         if not args.no_paper:

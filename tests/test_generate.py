@@ -227,7 +227,7 @@ def test_cli_refusals_one_line_nothing_written(case, fmu_dir, tmp_path, capsys):
     assert not list(tmp_path.glob("*.part"))
 
 
-def test_sizing_notes_name_an_undersized_module():
+def test_sizing_notes_name_an_undersized_module(tmp_path):
     from mrm_cosim.arm import load_arm
     from mrm_cosim.cosim.generate import load_ratios, sizing_notes
 
@@ -236,7 +236,13 @@ def test_sizing_notes_name_an_undersized_module():
     assert ref[0] == pytest.approx(4.57, abs=0.01) and ref[1] < ref[0]
     assert sizing_notes(load_arm(ARMS / "reference_2dof.toml")) == []
     assert sizing_notes(load_arm(ARMS / "example_6joint.toml")) == []
-    notes = sizing_notes(load_arm(ARMS / "example_3joint.toml"))
+    assert sizing_notes(load_arm(ARMS / "example_3joint.toml")) == []
+    # the same arm with the reference module at the shoulder: load ratio 9.6
+    small = tmp_path / "small_shoulder.toml"
+    text = (ARMS / "example_3joint.toml").read_text()
+    assert 'module = "shoulder"' in text
+    small.write_text(text.replace('module = "shoulder"', 'module = "csf11"', 1))
+    notes = sizing_notes(load_arm(small))
     assert len(notes) == 1 and notes[0].startswith("joint 1: moves 9.6 times")
 
 

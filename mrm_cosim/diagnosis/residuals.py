@@ -32,27 +32,14 @@ from mrm_cosim.params import ArmParams, Effects, pack
 from mrm_cosim.plant import _index as K
 from mrm_cosim.plant import chain
 from mrm_cosim.plant.chain import (
+    C_EFFECTS,
     HEAD,
     STRIDE,
-    C_b,
-    C_b_delta,
-    C_drift_a,
-    C_drift_tau,
-    C_eps_w,
-    C_f_c,
-    C_f_s,
-    C_f_tau,
-    C_fc_delta,
     C_gamma,
     C_hyst_k,
     C_hyst_tau,
     C_I_m,
     C_motor_inertia_scale,
-    C_pf_A,
-    C_pf_k,
-    C_pf_phi,
-    C_strib_f,
-    C_strib_v,
 )
 from mrm_cosim.plant.dynamics import link_terms, motor_torque, rhs, transmission
 from mrm_cosim.plant.effects import dahl_rate, friction_total
@@ -443,11 +430,7 @@ def _friction_band_chain(x: np.ndarray, t: np.ndarray, p: np.ndarray, u: float, 
             w0 = x[k, 3 * n + j] / p[o + C_gamma]
             for i in range(-1, npts):
                 w = w0 if i < 0 else w0 - u + 2.0 * u * i / (npts - 1)
-                f = friction_total(w, x[k, j], t[k], p[o + C_f_c], p[o + C_f_s],
-                                   p[o + C_f_tau], p[o + C_b], p[o + C_eps_w],
-                                   p[o + C_strib_f], p[o + C_strib_v], p[o + C_fc_delta],
-                                   p[o + C_b_delta], p[o + C_pf_A], p[o + C_pf_k],
-                                   p[o + C_pf_phi], p[o + C_drift_a], p[o + C_drift_tau])
+                f = friction_total(w, x[k, j], t[k], p, o, o + C_EFFECTS, 1)
                 if i < 0:
                     f0[k, j] = f
                     lo[k, j] = f
