@@ -170,10 +170,12 @@ def test_module_gains_rule():
     arm = __import__("mrm_cosim.arm", fromlist=["load_arm"]).load_arm(
         ARMS / "example_3joint.toml")
     loop = closed_loop(arm)
-    c1, c3 = (next(p for p in loop.parts if p.name == f"controller_{i}") for i in (1, 3))
-    # the reference module keeps the reference gains (none written); the wrist's rotor
-    # (I_m gamma = 5e-5 kg.m2) is 1/8 of the reference's, and so are its torque gains
-    assert "k_i" not in c1.parameters
+    c1, c2, c3 = (next(p for p in loop.parts if p.name == f"controller_{i}") for i in (1, 2, 3))
+    # the reference module (the elbow) keeps the reference gains (none written); the
+    # shoulder's rotor (I_m gamma = 8e-4 kg.m2) is twice the reference's, the wrist's
+    # (5e-5 kg.m2) 1/8 of it, and so are their torque gains
+    assert "k_i" not in c2.parameters
+    assert c1.parameters["k_i"] == pytest.approx(5.0 * 2, rel=1e-12)
     assert c3.parameters["k_i"] == pytest.approx(5.0 / 8, rel=1e-12)
     assert c3.parameters["adapt_max"] == pytest.approx(0.02 / 8, rel=1e-12)
 
