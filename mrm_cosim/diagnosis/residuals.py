@@ -123,6 +123,17 @@ def estimate_signals(data: dict[str, np.ndarray], window: int | None = None) -> 
 
 
 @nb.njit(cache=True)
+def _dahl_advance(z: float, v: float, tau_h: float, k_h: float, h: float) -> float:
+    """The Dahl state (``hysteresis``) one sample on, exact for a torsion rate ``v`` held over
+    the sample: it relaxes exponentially towards ``+-tau_h``."""
+    lam = k_h * abs(v) / tau_h
+    if lam * h > 1e-9:
+        zinf = tau_h * (1.0 if v > 0 else -1.0)
+        return zinf + (z - zinf) * np.exp(-lam * h)
+    return z + dahl_rate(z, v, tau_h, k_h) * h
+
+
+@nb.njit(cache=True)
 def _dahl_states(x: np.ndarray, p: np.ndarray, h: float) -> np.ndarray:
     """Integrate the hysteresis states along the measured torsion (zero if the model has none)."""
     n = x.shape[0]
@@ -137,14 +148,7 @@ def _dahl_states(x: np.ndarray, p: np.ndarray, h: float) -> np.ndarray:
             z[k, j] = zj
             _, _, de, _ = transmission(x[k], p, j, 0.0)
             v = x[k, 6 + j] * (1.0 / p[K.P_gamma] + de) - x[k, 4 + j]
-            # exact for a rate held over the sample: the Dahl state relaxes exponentially
-            r = dahl_rate(zj, v, tau_h, k_h)
-            lam = k_h * abs(v) / tau_h
-            if lam * h > 1e-9:
-                zinf = tau_h * (1.0 if v > 0 else -1.0)
-                zj = zinf + (zj - zinf) * np.exp(-lam * h)
-            else:
-                zj += r * h
+            zj = _dahl_advance(zj, v, tau_h, k_h, h)
     return z
 
 
@@ -192,13 +196,7 @@ def _dahl_states_chain(x: np.ndarray, p: np.ndarray, h: float) -> np.ndarray:
             z[k, j] = zj
             _, _, de, _ = chain.transmission(x[k], p, j, 0.0)
             v = x[k, 3 * n + j] * (1.0 / gamma + de) - x[k, 2 * n + j]
-            r = dahl_rate(zj, v, tau_h, k_h)
-            lam = k_h * abs(v) / tau_h
-            if lam * h > 1e-9:
-                zinf = tau_h * (1.0 if v > 0 else -1.0)
-                zj = zinf + (zj - zinf) * np.exp(-lam * h)
-            else:
-                zj += r * h
+            zj = _dahl_advance(zj, v, tau_h, k_h, h)
     return z
 
 
