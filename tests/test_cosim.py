@@ -328,12 +328,24 @@ def test_ctrl_c_keeps_results(fmus, tmp_path):
     out = tmp_path / "out"
     p = subprocess.Popen([sys.executable, "-m", "mrm_cosim.cli", "run",
                           str(SCEN / "paper_2dof.toml"), "--fmu-dir", str(fmus), "--out",
-                          str(out), "--no-plots", "--stop-time", "60"],
+                          str(out), "--no-plots", "--stop-time", "60", "--progress"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    assert "steps of" in p.stdout.readline()  # loaded and checked; running now
-    time.sleep(2.0)
+    assert "steps of" in p.stdout.readline()  # loaded and checked
+    # wait for the first progress report: the FMUs are instantiated and the loop is stepping
+    # (a fixed delay interrupted the instantiation instead on a loaded machine, whose numba
+    # caches were cold)
+    seen = ""
+    deadline = time.monotonic() + 300.0
+    while "elapsed" not in seen and time.monotonic() < deadline:
+        ch = p.stderr.read(1)
+        if not ch:
+            break
+        seen += ch
+    assert "elapsed" in seen, seen
+    time.sleep(0.5)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
+    err = seen + err
     assert p.returncode == 130, err
     assert "interrupted (Ctrl-C); results kept up to t =" in err and "Traceback" not in err
     data = read_csv(out / "results.csv")
