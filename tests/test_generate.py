@@ -261,3 +261,21 @@ def test_cli_refuses_a_plant_built_for_another_arm(fmus3, fmu_dir, tmp_path, cap
     # the reference arm file and the 2-DOF plant built without it are the same arm
     assert _cli("--arm", str(ARMS / "reference_2dof.toml"), "--fmu-dir", str(fmu_dir), "-o",
                 str(tmp_path / "s.toml")) == 0
+
+
+def test_any_name_or_path_is_written_as_one_toml_line(tmp_path):
+    # hostile6: a newline or DEL in --name, the arm file's name, a module name or --fmu-dir
+    # broke the written TOML (a traceback); a name that is not UTF-8 crashed the write
+    text = (ARMS / "example_3joint.toml").read_text()
+    arm = tmp_path / "we\nird.toml"
+    arm.write_text(text.replace('[module.wrist]', '[module."wr\\nist"]')
+                   .replace('module = "wrist"', 'module = "wr\\nist"'))
+    name = 'a\x7fb\nc"\\'
+    doc = tomllib.loads(scenario_text(arm, tmp_path / "o\nut.toml", name=name,
+                                      fmu_dir=tmp_path / "x\ny", stop_time=1.0))
+    assert doc["name"] == name
+    assert doc["components"]["plant"]["fmu"] == "x\ny/MRMPlant.fmu"
+    with pytest.raises(ParameterError, match=r"^--name .* is not valid UTF-8"):
+        scenario_text(ARMS / "reference_2dof.toml", tmp_path / "s.toml", name="\udcff")
+    with pytest.raises(ParameterError, match=r"^--fmu-dir .* is not valid UTF-8"):
+        scenario_text(ARMS / "reference_2dof.toml", tmp_path / "s.toml", fmu_dir="\udcff")

@@ -269,10 +269,28 @@ def sizing_notes(arm: Arm) -> list[str]:
 # ------------------------------------------------------------------ writing
 
 
+def _escape(text: str) -> str:
+    """``text`` with ``\\``, ``"`` and every control character escaped as TOML (and JSON) do."""
+    return "".join("\\" + c if c in '\\"' else
+                   f"\\u{ord(c):04x}" if ord(c) < 0x20 or ord(c) == 0x7F else c for c in text)
+
+
+def _comment(text: str) -> str:
+    """``text`` as one comment line: control characters escaped, a byte that is not UTF-8
+    (a lone surrogate from the command line) written as ``\\udcXX``."""
+    return "".join(f"\\u{ord(c):04x}" if ord(c) < 0x20 or ord(c) == 0x7F
+                   or 0xD800 <= ord(c) <= 0xDFFF else c for c in text)
+
+
 def _value(v: Any) -> str:
-    """A TOML literal of a finite number or a string."""
+    """A TOML literal of a finite number or a string (one line, whatever it holds). Raises
+    :class:`ParameterError` for a string that is not valid Unicode text (a file name's bytes
+    that are not UTF-8), which TOML cannot hold."""
     if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if any(0xD800 <= ord(c) <= 0xDFFF for c in v):
+            raise ParameterError(f"{_comment(v)!r} is not valid UTF-8: a scenario file (TOML) "
+                                 "cannot hold it")
+        return '"' + _escape(v) + '"'
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int):
@@ -303,7 +321,7 @@ def render(loop: ClosedLoop, fmu_paths: dict[str, str], header: list[str]) -> st
 
     ``fmu_paths`` maps each model identifier to the ``fmu`` path written for it (relative to
     the scenario file, as ``load_scenario`` reads it)."""
-    lines = [f"# {h}" if h else "#" for h in header]
+    lines = [f"# {_comment(h)}" if h else "#" for h in header]
     lines += [f"name = {_value(loop.name)}", f"description = {_value(loop.description)}", "",
               "connections = ["]
     width = max(len(f"{s}.{o}") for s, o, _, _ in loop.connections)
@@ -325,7 +343,7 @@ def render(loop: ClosedLoop, fmu_paths: dict[str, str], header: list[str]) -> st
               ""]
     for part in loop.parts:
         info = _field_info(part.model, loop.n)
-        lines += [f"# {part.comment}", f"[components.{part.name}]",
+        lines += [f"# {_comment(part.comment)}", f"[components.{part.name}]",
                   f"fmu = {_value(fmu_paths[part.model])}",
                   f"[components.{part.name}.parameters]"]
         width = max(len(f"{k} = {_value(v)}") for k, v in part.parameters.items())
@@ -414,6 +432,10 @@ def scenario_text(arm_file: str | Path, scenario_path: str | Path, *,
     arm_file = Path(arm_file)
     arm = load_arm(arm_file)
     name = name or Path(scenario_path).stem
+    for what, text in (("--name (default: the file's stem)", name), ("--fmu-dir", str(fmu_dir))):
+        if any(0xD800 <= ord(c) <= 0xDFFF for c in text):
+            raise ParameterError(f"{what} '{_comment(text)}' is not valid UTF-8: a scenario "
+                                 "file (TOML) cannot hold it")
     loop = closed_loop(arm, name=name, stop_time=stop_time, step=step, algorithm=algorithm,
                        amplitude=amplitude, frequency=frequency,
                        modules=_module_names(arm_file), source=arm_file.name)
