@@ -90,7 +90,11 @@ def cmd_scenario(args: argparse.Namespace) -> int:
         arm = load_arm(args.arm)
     except ParameterError as exc:
         raise UserError(str(exc)) from None
-    _out(args.output, "file", "-o", args.arm)
+    from mrm_cosim.fmi.build import FMU_SCRIPTS
+
+    # the FMUs of --fmu-dir are inputs too: the check below reads them, the scenario names them
+    _out(args.output, "file", "-o", args.arm,
+         *(Path(args.fmu_dir) / f"{m}.fmu" for m in FMU_SCRIPTS.values()))
     problems = check_fmus(arm, Path(args.fmu_dir), args.arm)
     if problems:
         raise UserError("; ".join(problems))

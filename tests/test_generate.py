@@ -279,3 +279,18 @@ def test_any_name_or_path_is_written_as_one_toml_line(tmp_path):
         scenario_text(ARMS / "reference_2dof.toml", tmp_path / "s.toml", name="\udcff")
     with pytest.raises(ParameterError, match=r"^--fmu-dir .* is not valid UTF-8"):
         scenario_text(ARMS / "reference_2dof.toml", tmp_path / "s.toml", fmu_dir="\udcff")
+
+
+@pytest.mark.parametrize("model", ["MRMPlant", "TrajectoryGenerator", "RarkfEstimator",
+                                   "DecentralizedController"])
+def test_cli_refuses_an_output_onto_one_of_its_fmus(model, tmp_path, capsys):
+    # hostile6: -o DIR/MRMPlant.fmu with --fmu-dir DIR overwrote the plant FMU with the text
+    fdir = tmp_path / "fmus"
+    fdir.mkdir()
+    fmu = fdir / f"{model}.fmu"
+    fmu.write_bytes(b"not touched")
+    assert _cli("--arm", str(ARMS / "reference_2dof.toml"), "--fmu-dir", str(fdir),
+                "-o", str(fmu)) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"is the input file {fmu}" in err, err
+    assert fmu.read_bytes() == b"not touched"
