@@ -48,6 +48,12 @@ def _out(path: str | Path, kind: str, what: str, *inputs: str | Path | None) -> 
     return p
 
 
+def _model_name(args: argparse.Namespace) -> str:
+    """The model a command simulates, for a message: the ``--arm`` file or the reference arm."""
+    arm = getattr(args, "arm", None)
+    return f"the model of arm file {arm}" if arm else "the 2-DOF reference model"
+
+
 def _write_csv(path: Path, cols: dict[str, np.ndarray]) -> None:
     tmp = path.with_suffix(path.suffix + ".part")
     names = list(cols)
@@ -120,6 +126,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     import math
 
     from mrm_cosim.plant import simulate_open_loop
+    from mrm_cosim.plant.model import DivergenceError
 
     if args.stop_time is not None and not (math.isfinite(args.stop_time)
                                            and args.stop_time > 0):
@@ -146,6 +153,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
             sim = simulate_arm(tau, chain_arm.replace(h_s=h).validate())
     except ParameterError as exc:
         raise UserError(f"{args.data}: sample period {h:g} s: {exc}") from None
+    except DivergenceError as exc:
+        raise UserError(f"{_model_name(args)}, driven by the tau_cmd of {args.data}: {exc}: "
+                        "nothing written") from None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cols = {"time": data["time"][:n]}
@@ -397,11 +407,16 @@ def cmd_synth(args: argparse.Namespace) -> int:
         raise UserError(f"--seed {args.seed}: must be an integer in [0, {SEED_MAX}]")
     arm = _arm_option(args)
     _out(args.output, "file", "-o")
+    from mrm_cosim.plant.model import DivergenceError
+
     try:
         data = synthesize(effects, amplitude=args.amplitude, seed=args.seed,
                           duration=args.duration, arm=arm)
     except (ParameterError, ValueError) as exc:
         raise UserError(str(exc)) from None
+    except DivergenceError as exc:
+        raise UserError(f"{_model_name(args)}: {exc}: its values cannot be simulated "
+                        "(nothing written)") from None
     write_measurements(args.output, data, include_true=args.with_truth)
     print(f"wrote {args.output}: {args.duration:g} s, hidden effects: "
           f"{', '.join(effects) or 'none'} (amplitude {args.amplitude:g}, seed {args.seed})")

@@ -112,3 +112,19 @@ def test_the_tools_check_the_file_against_the_arm(tmp_path, capsys):
              r"none\.toml")
     _refused(capsys, ["diagnose", f, "--arm", ARM3],
              r"arm3\.csv: 1 s of data .*the diagnosis needs at least 2 s")
+
+
+def test_an_arm_whose_model_diverges_is_one_line(tmp_path, capsys):
+    # hostile6: a valid but absurd module (I_m 1e-12, gamma 1, tau_max 1e6) diverges at once;
+    # synth --arm and replay --arm printed a DivergenceError traceback (rc 1)
+    absurd = tmp_path / "absurd.toml"
+    absurd.write_text(ARM3.read_text().replace("[[joint]]", "[[joint]]\nI_m = 1e-12\ngamma = 1\n"
+                                               "tau_max = 1e6").replace("module = ", "#"))
+    f = tmp_path / "arm3.csv"
+    assert main(["synth", "--arm", str(ARM3), "--duration", "1", "-o", str(f)]) == 0
+    capsys.readouterr()
+    _refused(capsys, ["synth", "--arm", absurd, "--duration", "1", "-o", tmp_path / "x.csv"],
+             r"^mrm-cosim: error: the model of arm file .*absurd\.toml: plant state diverged")
+    _refused(capsys, ["replay", f, "--arm", absurd, "--out", tmp_path / "r"],
+             r"absurd\.toml, driven by the tau_cmd of .*arm3\.csv: plant state diverged")
+    assert not (tmp_path / "x.csv").exists() and not (tmp_path / "r").exists()

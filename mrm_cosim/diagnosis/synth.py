@@ -19,6 +19,7 @@ from mrm_cosim.measurements.io import required_columns
 from mrm_cosim.params import EFFECT_NAMES, IDX, ArmParams, Effects, pack
 from mrm_cosim.plant.dynamics import link_terms
 from mrm_cosim.plant.effects import BY_NAME, EFFECTS
+from mrm_cosim.plant.model import DivergenceError
 from mrm_cosim.plant.stepper import PlantStepper
 
 #: effect name -> (field stem -> value at amplitude 1, per joint), from the effect definitions
@@ -238,7 +239,7 @@ def synthesize(effects: list[str] | None = None, amplitude: float = 1.0, seed: i
                 cols[f"{stem}_{i}"][k] = out[f"{stem}_{i}"]
         msg = plant.advance(tau, t[k], h)
         if msg is not None:
-            raise RuntimeError(msg)
+            raise DivergenceError(msg)
         out = plant.outputs()
         for i in range(1, n + 1):
             cols[f"current_{i}"][k] = out[f"current_{i}"]
