@@ -135,8 +135,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     chain_arm = _arm_option(args)
     data = _load_file(args.data, arm=ArmParams() if chain_arm is None else chain_arm)
-    _out(args.out, "folder", "--out", args.data)
-    _out(Path(args.out) / "results.csv", "file", "--out", args.data)
+    _out(args.out, "folder", "--out", args.data, args.arm)
+    _out(Path(args.out) / "results.csv", "file", "--out", args.data, args.arm)
     h = float(data["time"][1] - data["time"][0])
     n = len(data["time"]) if args.stop_time is None else int(round(args.stop_time / h)) + 1
     if n < 2:
@@ -309,12 +309,15 @@ def _load_data_and_model(args: argparse.Namespace):
     from mrm_cosim.params import ParameterError
 
     # every output is checked before the (long) work starts
-    inputs = (args.data, getattr(args, "model", None))
+    inputs = (args.data, getattr(args, "model", None), getattr(args, "arm", None))
     seen: dict[Path, str] = {}
     for opt, kind in (("json", "file"), ("save_model", "file"), ("report", "folder")):
         if getattr(args, opt, None):
             name = f"--{opt.replace('_', '-')}"
             p = _out(getattr(args, opt), kind, name, *inputs).resolve()
+            if kind == "folder":  # the files the report writes there (report.write_report)
+                for f in ("index.html", "findings.json"):
+                    _out(p / f, "file", name, *inputs)
             if p in seen:
                 raise UserError(f"{seen[p]} and {name} both name {getattr(args, opt)}")
             seen[p] = name
@@ -406,7 +409,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
     if not 0 <= args.seed <= SEED_MAX:
         raise UserError(f"--seed {args.seed}: must be an integer in [0, {SEED_MAX}]")
     arm = _arm_option(args)
-    _out(args.output, "file", "-o")
+    _out(args.output, "file", "-o", args.arm)
     from mrm_cosim.plant.model import DivergenceError
 
     try:

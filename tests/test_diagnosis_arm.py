@@ -128,3 +128,29 @@ def test_an_arm_whose_model_diverges_is_one_line(tmp_path, capsys):
     _refused(capsys, ["replay", f, "--arm", absurd, "--out", tmp_path / "r"],
              r"absurd\.toml, driven by the tau_cmd of .*arm3\.csv: plant state diverged")
     assert not (tmp_path / "x.csv").exists() and not (tmp_path / "r").exists()
+
+
+def test_an_output_onto_the_arm_file_is_refused(tmp_path, capsys):
+    # hostile6: synth -o, replay --out, compare/diagnose --json and --report did not count the
+    # --arm file as an input and overwrote it
+    f = tmp_path / "arm3.csv"
+    assert main(["synth", "--arm", str(ARM3), "--duration", "1", "-o", str(f)]) == 0
+    capsys.readouterr()
+    text = ARM3.read_text()
+    cases = [
+        ("arm.csv", ["synth", "--arm", "{a}", "--duration", "1", "-o", "{a}"], "-o"),
+        ("r/results.csv", ["replay", f, "--arm", "{a}", "--out", tmp_path / "r"], "--out"),
+        ("a.toml", ["compare", f, "--arm", "{a}", "--json", "{a}"], "--json"),
+        ("rep/index.html", ["diagnose", f, "--arm", "{a}", "--report", tmp_path / "rep"],
+         "--report"),
+        ("rep/findings.json", ["compare", f, "--arm", "{a}", "--report", tmp_path / "rep"],
+         "--report"),
+    ]
+    for name, args, opt in cases:
+        a = tmp_path / name
+        a.parent.mkdir(exist_ok=True)
+        a.write_text(text)
+        _refused(capsys, [str(a) if x == "{a}" else x for x in args],
+                 rf"^mrm-cosim: error: {opt} .*: is the input file .*; refusing to overwrite it")
+        assert a.read_text() == text
+        a.unlink()
