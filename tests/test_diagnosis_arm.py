@@ -154,3 +154,21 @@ def test_an_output_onto_the_arm_file_is_refused(tmp_path, capsys):
                  rf"^mrm-cosim: error: {opt} .*: is the input file .*; refusing to overwrite it")
         assert a.read_text() == text
         a.unlink()
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_every_candidate_covers_every_joint(n, tmp_path):
+    # hostile6: the Stribeck candidate was for joints 1-2 only: diagnose --arm of a 1-joint arm
+    # was an IndexError traceback, and a 3-joint arm's joint 3 had no Stribeck candidate
+    from mrm_cosim.diagnosis import candidates
+
+    if n == 3:
+        arm = load_arm(ARM3)
+    else:
+        f = tmp_path / "one.toml"
+        f.write_text("[[joint]]\n[[link]]\nm = 0.5\nl = 0.1\nlc = 0.05\nI = 0.001\n")
+        arm = load_arm(f)
+    data = synthesize(None, seed=1, duration=1.0, arm=arm)
+    ctx = candidates.make_context(estimate_signals(data), arm, None)
+    v = candidates.CANDIDATES["stribeck"](ctx)[0]
+    assert v.names == [f"strib_f_{j}" for j in range(1, n + 1)]

@@ -268,9 +268,9 @@ def stribeck(ctx: Context) -> list[Variant]:
     out = []
     for v in (0.005, 0.01, 0.02, 0.04, 0.08):
         cols = [_motor(ctx, j, np.exp(-((ctx.w[:, j] / v) ** 2)) * ctx.sgn[:, j])
-                for j in range(2)]
+                for j in range(ctx.n)]
         out.append(Variant(f"Stribeck speed {v:g} rad/s", _stack(cols),
-                           ["strib_f_1", "strib_f_2"], {"v": v}))
+                           [f"strib_f_{j + 1}" for j in range(ctx.n)], {"v": v}))
     return out
 
 
