@@ -70,10 +70,12 @@ def _write_csv(path: Path, cols: dict[str, np.ndarray]) -> None:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    from mrm_cosim.fmi.build import build_all
+    from mrm_cosim.fmi.build import FMU_SCRIPTS, build_all
     from mrm_cosim.params import ParameterError
 
-    _out(args.out, "folder", "--out")
+    _out(args.out, "folder", "--out", args.arm)
+    for m in FMU_SCRIPTS.values():  # an FMU to write must not be the --arm file it is built from
+        _out(Path(args.out) / f"{m}.fmu", "file", "--out", args.arm)
     if args.arm is not None:
         from mrm_cosim.arm import load_arm
 

@@ -129,6 +129,21 @@ def test_cli_refuses_a_bad_arm_file_before_building(tmp_path, capsys):
     assert not any(out.glob("*.fmu"))
 
 
+
+@pytest.mark.parametrize("model", ["MRMPlant", "TrajectoryGenerator", "RarkfEstimator",
+                                   "DecentralizedController"])
+def test_cli_refuses_to_build_onto_the_arm_file(model, tmp_path, capsys):
+    # hostile6: build --arm OUT/MRMPlant.fmu --out OUT overwrote the arm file with the plant,
+    # then read it back for the trajectory generator (a traceback)
+    out = tmp_path / "fmus"
+    out.mkdir()
+    arm = out / f"{model}.fmu"
+    arm.write_text(ARM_FILE.read_text())
+    assert main(["build", "--arm", str(arm), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"is the input file {arm}" in err, err
+    assert arm.read_text() == ARM_FILE.read_text() and list(out.iterdir()) == [arm]
+
 @pytest.mark.parametrize("n", [1, 3, 7])
 def test_stepper_and_batch_paths_give_the_same_data(n):
     """ArmStepper (the FMU's core) and simulate_arm (the batch path) on 1, 3 and 7 joints:
