@@ -22,6 +22,8 @@ import numpy as np
 
 #: largest --seed (the plant's noise seed is a float parameter, exact up to 2**53)
 SEED_MAX = 2**53
+#: most samples `synth` writes: the longest --duration (3600 s) at the reference 1 ms
+SYNTH_MAX_SAMPLES = 3_600_001
 
 
 #: help of the diagnosis tools' --arm option
@@ -411,6 +413,19 @@ def cmd_synth(args: argparse.Namespace) -> int:
     if not 0 <= args.seed <= SEED_MAX:
         raise UserError(f"--seed {args.seed}: must be an integer in [0, {SEED_MAX}]")
     arm = _arm_option(args)
+    if arm is not None:  # the arm's h_s sets the samples: a file the tools read, in bounded work
+        from mrm_cosim.measurements.io import MIN_PERIOD
+
+        n_s = round(args.duration / arm.h_s) + 1
+        if arm.h_s < MIN_PERIOD:
+            raise UserError(f"arm file {args.arm}: h_s = {arm.h_s:g} s is under {MIN_PERIOD:g} "
+                            "s, the shortest sample period of a measurement file")
+        if arm.h_s > args.duration:
+            raise UserError(f"--duration {args.duration:g} s is shorter than one sample of the "
+                            f"arm's h_s = {arm.h_s:g} s")
+        if n_s > SYNTH_MAX_SAMPLES:
+            raise UserError(f"--duration {args.duration:g} s at the arm's h_s = {arm.h_s:g} s "
+                            f"is {n_s:.3g} samples; at most {SYNTH_MAX_SAMPLES:.3g}")
     _out(args.output, "file", "-o", args.arm)
     from mrm_cosim.plant.model import DivergenceError
 

@@ -172,3 +172,19 @@ def test_every_candidate_covers_every_joint(n, tmp_path):
     ctx = candidates.make_context(estimate_signals(data), arm, None)
     v = candidates.CANDIDATES["stribeck"](ctx)[0]
     assert v.names == [f"strib_f_{j}" for j in range(1, n + 1)]
+
+
+@pytest.mark.parametrize("h_s, duration, pattern", [
+    ("1e-7", "2", r"h_s = 1e-07 s is under 1e-06 s, the shortest sample period"),
+    ("3", "2", r"--duration 2 s is shorter than one sample of the arm's h_s = 3 s"),
+    ("1e-6", "10", r"--duration 10 s at the arm's h_s = 1e-06 s is 1e\+07 samples; at most"),
+])
+def test_synth_refuses_an_arm_sample_period_it_cannot_write(h_s, duration, pattern, tmp_path,
+                                                             capsys):
+    # hostile6: h_s = 1e-7 ran 2e7 samples (minutes, then a file the reader refuses);
+    # h_s = 1000 wrote a 1-row file no tool reads
+    arm = tmp_path / "a.toml"
+    arm.write_text(f"h_s = {h_s}\n[[joint]]\n[[link]]\nm = 0.5\nl = 0.1\nlc = 0.05\nI = 0.001\n")
+    _refused(capsys, ["synth", "--arm", arm, "--duration", duration, "-o", tmp_path / "x.csv"],
+             pattern)
+    assert not (tmp_path / "x.csv").exists()
