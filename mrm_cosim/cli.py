@@ -105,6 +105,8 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     # the FMUs of --fmu-dir are inputs too: the check below reads them, the scenario names them
     _out(args.output, "file", "-o", args.arm,
          *(Path(args.fmu_dir) / f"{m}.fmu" for m in FMU_SCRIPTS.values()))
+    if Path(args.fmu_dir).exists() and not Path(args.fmu_dir).is_dir():
+        raise UserError(f"--fmu-dir {args.fmu_dir}: is a file, expected the folder of the FMUs")
     problems = check_fmus(arm, Path(args.fmu_dir), args.arm)
     if problems:
         raise UserError("; ".join(problems))

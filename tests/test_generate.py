@@ -294,3 +294,13 @@ def test_cli_refuses_an_output_onto_one_of_its_fmus(model, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"is the input file {fmu}" in err, err
     assert fmu.read_bytes() == b"not touched"
+
+
+def test_cli_refuses_an_fmu_dir_that_is_a_file(tmp_path, capsys):
+    # hostile6: --fmu-dir ARM.toml wrote a scenario naming ARM.toml/MRMPlant.fmu
+    out = tmp_path / "s.toml"
+    assert _cli("--arm", str(ARMS / "reference_2dof.toml"), "--fmu-dir",
+                str(ARMS / "reference_2dof.toml"), "-o", str(out)) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--fmu-dir" in err and "is a file, expected" in err, err
+    assert not out.exists()
