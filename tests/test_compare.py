@@ -119,3 +119,19 @@ def test_compare_only_report_says_what_it_lacks(tmp_path, nominal):
     assert page.count("<img ") == 8
     assert sorted(p.name for p in (tmp_path / "rep").iterdir()) == ["findings.json",
                                                                     "index.html"]
+
+
+def test_fit_stats_of_no_valid_sample_are_none_without_a_warning():
+    # hostile6: compare --arm of a valid but absurd arm (no window the model predicts) printed
+    # numpy RuntimeWarnings (std and mean of an empty slice) on stderr
+    import warnings
+
+    import numpy as np
+
+    from mrm_cosim.diagnosis.compare import _fit_stats
+
+    empty = np.empty(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        st = _fit_stats(empty, empty, empty)
+    assert set(st.values()) == {None} and "nrmse" in st

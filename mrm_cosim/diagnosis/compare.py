@@ -217,6 +217,9 @@ def _signal_table(data) -> list[tuple[str, str, str, str]]:
 
 
 def _fit_stats(y: np.ndarray, yhat: np.ndarray, yref: np.ndarray) -> dict:
+    if len(y) == 0:  # no valid sample (a model that cannot predict any window): no figures
+        return dict.fromkeys(("fit_percent", "nrmse", "rms_error", "rms_reference_error",
+                              "max_abs_error"))
     e = y - yhat
     d = y - yref
     ne, nd = float(np.linalg.norm(e)), float(np.linalg.norm(d))
