@@ -102,6 +102,9 @@ def cmd_scenario(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     from mrm_cosim.fmi.build import FMU_SCRIPTS
 
+    if str(args.output).lower().endswith(".ssp"):
+        raise UserError(f"-o {args.output}: `scenario` writes a TOML scenario, which `run` "
+                        "would read as an SSP archive; name it .toml (SSP: mrm-cosim export-ssp)")
     # the FMUs of --fmu-dir are inputs too: the check below reads them, the scenario names them
     _out(args.output, "file", "-o", args.arm,
          *(Path(args.fmu_dir) / f"{m}.fmu" for m in FMU_SCRIPTS.values()))

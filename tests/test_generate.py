@@ -304,3 +304,12 @@ def test_cli_refuses_an_fmu_dir_that_is_a_file(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--fmu-dir" in err and "is a file, expected" in err, err
     assert not out.exists()
+
+
+def test_cli_refuses_an_ssp_output_name(tmp_path, capsys):
+    # hostile6: -o s.ssp wrote TOML that `run s.ssp` then refused as a damaged zip
+    out = tmp_path / "s.ssp"
+    assert _cli("--arm", str(ARMS / "reference_2dof.toml"), "-o", str(out)) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "writes a TOML scenario" in err, err
+    assert not out.exists()
