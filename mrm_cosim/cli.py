@@ -22,6 +22,8 @@ import numpy as np
 
 #: largest --seed (the plant's noise seed is a float parameter, exact up to 2**53)
 SEED_MAX = 2**53
+#: most samples `synth` writes: the longest --duration (3600 s) at the reference 1 ms
+SYNTH_MAX_SAMPLES = 3_600_001
 
 
 #: help of the diagnosis tools' --arm option
@@ -48,6 +50,12 @@ def _out(path: str | Path, kind: str, what: str, *inputs: str | Path | None) -> 
     return p
 
 
+def _model_name(args: argparse.Namespace) -> str:
+    """The model a command simulates, for a message: the ``--arm`` file or the reference arm."""
+    arm = getattr(args, "arm", None)
+    return f"the model of arm file {arm}" if arm else "the 2-DOF reference model"
+
+
 def _write_csv(path: Path, cols: dict[str, np.ndarray]) -> None:
     tmp = path.with_suffix(path.suffix + ".part")
     names = list(cols)
@@ -64,10 +72,12 @@ def _write_csv(path: Path, cols: dict[str, np.ndarray]) -> None:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    from mrm_cosim.fmi.build import build_all
+    from mrm_cosim.fmi.build import FMU_SCRIPTS, build_all
     from mrm_cosim.params import ParameterError
 
-    _out(args.out, "folder", "--out")
+    _out(args.out, "folder", "--out", args.arm)
+    for m in FMU_SCRIPTS.values():  # an FMU to write must not be the --arm file it is built from
+        _out(Path(args.out) / f"{m}.fmu", "file", "--out", args.arm)
     if args.arm is not None:
         from mrm_cosim.arm import load_arm
 
@@ -90,7 +100,16 @@ def cmd_scenario(args: argparse.Namespace) -> int:
         arm = load_arm(args.arm)
     except ParameterError as exc:
         raise UserError(str(exc)) from None
-    _out(args.output, "file", "-o", args.arm)
+    from mrm_cosim.fmi.build import FMU_SCRIPTS
+
+    if str(args.output).lower().endswith(".ssp"):
+        raise UserError(f"-o {args.output}: `scenario` writes a TOML scenario, which `run` "
+                        "would read as an SSP archive; name it .toml (SSP: mrm-cosim export-ssp)")
+    # the FMUs of --fmu-dir are inputs too: the check below reads them, the scenario names them
+    _out(args.output, "file", "-o", args.arm,
+         *(Path(args.fmu_dir) / f"{m}.fmu" for m in FMU_SCRIPTS.values()))
+    if Path(args.fmu_dir).exists() and not Path(args.fmu_dir).is_dir():
+        raise UserError(f"--fmu-dir {args.fmu_dir}: is a file, expected the folder of the FMUs")
     problems = check_fmus(arm, Path(args.fmu_dir), args.arm)
     if problems:
         raise UserError("; ".join(problems))
@@ -116,6 +135,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     import math
 
     from mrm_cosim.plant import simulate_open_loop
+    from mrm_cosim.plant.model import DivergenceError
 
     if args.stop_time is not None and not (math.isfinite(args.stop_time)
                                            and args.stop_time > 0):
@@ -124,8 +144,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     chain_arm = _arm_option(args)
     data = _load_file(args.data, arm=ArmParams() if chain_arm is None else chain_arm)
-    _out(args.out, "folder", "--out", args.data)
-    _out(Path(args.out) / "results.csv", "file", "--out", args.data)
+    _out(args.out, "folder", "--out", args.data, args.arm)
+    _out(Path(args.out) / "results.csv", "file", "--out", args.data, args.arm)
     h = float(data["time"][1] - data["time"][0])
     n = len(data["time"]) if args.stop_time is None else int(round(args.stop_time / h)) + 1
     if n < 2:
@@ -142,6 +162,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
             sim = simulate_arm(tau, chain_arm.replace(h_s=h).validate())
     except ParameterError as exc:
         raise UserError(f"{args.data}: sample period {h:g} s: {exc}") from None
+    except DivergenceError as exc:
+        raise UserError(f"{_model_name(args)}, driven by the tau_cmd of {args.data}: {exc}: "
+                        "nothing written") from None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cols = {"time": data["time"][:n]}
@@ -295,12 +318,15 @@ def _load_data_and_model(args: argparse.Namespace):
     from mrm_cosim.params import ParameterError
 
     # every output is checked before the (long) work starts
-    inputs = (args.data, getattr(args, "model", None))
+    inputs = (args.data, getattr(args, "model", None), getattr(args, "arm", None))
     seen: dict[Path, str] = {}
     for opt, kind in (("json", "file"), ("save_model", "file"), ("report", "folder")):
         if getattr(args, opt, None):
             name = f"--{opt.replace('_', '-')}"
             p = _out(getattr(args, opt), kind, name, *inputs).resolve()
+            if kind == "folder":  # the files the report writes there (report.write_report)
+                for f in ("index.html", "findings.json"):
+                    _out(p / f, "file", name, *inputs)
             if p in seen:
                 raise UserError(f"{seen[p]} and {name} both name {getattr(args, opt)}")
             seen[p] = name
@@ -392,12 +418,30 @@ def cmd_synth(args: argparse.Namespace) -> int:
     if not 0 <= args.seed <= SEED_MAX:
         raise UserError(f"--seed {args.seed}: must be an integer in [0, {SEED_MAX}]")
     arm = _arm_option(args)
-    _out(args.output, "file", "-o")
+    if arm is not None:  # the arm's h_s sets the samples: a file the tools read, in bounded work
+        from mrm_cosim.measurements.io import MIN_PERIOD
+
+        n_s = round(args.duration / arm.h_s) + 1
+        if arm.h_s < MIN_PERIOD:
+            raise UserError(f"arm file {args.arm}: h_s = {arm.h_s:g} s is under {MIN_PERIOD:g} "
+                            "s, the shortest sample period of a measurement file")
+        if arm.h_s > args.duration:
+            raise UserError(f"--duration {args.duration:g} s is shorter than one sample of the "
+                            f"arm's h_s = {arm.h_s:g} s")
+        if n_s > SYNTH_MAX_SAMPLES:
+            raise UserError(f"--duration {args.duration:g} s at the arm's h_s = {arm.h_s:g} s "
+                            f"is {n_s:.3g} samples; at most {SYNTH_MAX_SAMPLES:.3g}")
+    _out(args.output, "file", "-o", args.arm)
+    from mrm_cosim.plant.model import DivergenceError
+
     try:
         data = synthesize(effects, amplitude=args.amplitude, seed=args.seed,
                           duration=args.duration, arm=arm)
     except (ParameterError, ValueError) as exc:
         raise UserError(str(exc)) from None
+    except DivergenceError as exc:
+        raise UserError(f"{_model_name(args)}: {exc}: its values cannot be simulated "
+                        "(nothing written)") from None
     write_measurements(args.output, data, include_true=args.with_truth)
     print(f"wrote {args.output}: {args.duration:g} s, hidden effects: "
           f"{', '.join(effects) or 'none'} (amplitude {args.amplitude:g}, seed {args.seed})")

@@ -112,3 +112,79 @@ def test_the_tools_check_the_file_against_the_arm(tmp_path, capsys):
              r"none\.toml")
     _refused(capsys, ["diagnose", f, "--arm", ARM3],
              r"arm3\.csv: 1 s of data .*the diagnosis needs at least 2 s")
+
+
+def test_an_arm_whose_model_diverges_is_one_line(tmp_path, capsys):
+    # hostile6: a valid but absurd module (I_m 1e-12, gamma 1, tau_max 1e6) diverges at once;
+    # synth --arm and replay --arm printed a DivergenceError traceback (rc 1)
+    absurd = tmp_path / "absurd.toml"
+    absurd.write_text(ARM3.read_text().replace("[[joint]]", "[[joint]]\nI_m = 1e-12\ngamma = 1\n"
+                                               "tau_max = 1e6").replace("module = ", "#"))
+    f = tmp_path / "arm3.csv"
+    assert main(["synth", "--arm", str(ARM3), "--duration", "1", "-o", str(f)]) == 0
+    capsys.readouterr()
+    _refused(capsys, ["synth", "--arm", absurd, "--duration", "1", "-o", tmp_path / "x.csv"],
+             r"^mrm-cosim: error: the model of arm file .*absurd\.toml: plant state diverged")
+    _refused(capsys, ["replay", f, "--arm", absurd, "--out", tmp_path / "r"],
+             r"absurd\.toml, driven by the tau_cmd of .*arm3\.csv: plant state diverged")
+    assert not (tmp_path / "x.csv").exists() and not (tmp_path / "r").exists()
+
+
+def test_an_output_onto_the_arm_file_is_refused(tmp_path, capsys):
+    # hostile6: synth -o, replay --out, compare/diagnose --json and --report did not count the
+    # --arm file as an input and overwrote it
+    f = tmp_path / "arm3.csv"
+    assert main(["synth", "--arm", str(ARM3), "--duration", "1", "-o", str(f)]) == 0
+    capsys.readouterr()
+    text = ARM3.read_text()
+    cases = [
+        ("arm.csv", ["synth", "--arm", "{a}", "--duration", "1", "-o", "{a}"], "-o"),
+        ("r/results.csv", ["replay", f, "--arm", "{a}", "--out", tmp_path / "r"], "--out"),
+        ("a.toml", ["compare", f, "--arm", "{a}", "--json", "{a}"], "--json"),
+        ("rep/index.html", ["diagnose", f, "--arm", "{a}", "--report", tmp_path / "rep"],
+         "--report"),
+        ("rep/findings.json", ["compare", f, "--arm", "{a}", "--report", tmp_path / "rep"],
+         "--report"),
+    ]
+    for name, args, opt in cases:
+        a = tmp_path / name
+        a.parent.mkdir(exist_ok=True)
+        a.write_text(text)
+        _refused(capsys, [str(a) if x == "{a}" else x for x in args],
+                 rf"^mrm-cosim: error: {opt} .*: is the input file .*; refusing to overwrite it")
+        assert a.read_text() == text
+        a.unlink()
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_every_candidate_covers_every_joint(n, tmp_path):
+    # hostile6: the Stribeck candidate was for joints 1-2 only: diagnose --arm of a 1-joint arm
+    # was an IndexError traceback, and a 3-joint arm's joint 3 had no Stribeck candidate
+    from mrm_cosim.diagnosis import candidates
+
+    if n == 3:
+        arm = load_arm(ARM3)
+    else:
+        f = tmp_path / "one.toml"
+        f.write_text("[[joint]]\n[[link]]\nm = 0.5\nl = 0.1\nlc = 0.05\nI = 0.001\n")
+        arm = load_arm(f)
+    data = synthesize(None, seed=1, duration=1.0, arm=arm)
+    ctx = candidates.make_context(estimate_signals(data), arm, None)
+    v = candidates.CANDIDATES["stribeck"](ctx)[0]
+    assert v.names == [f"strib_f_{j}" for j in range(1, n + 1)]
+
+
+@pytest.mark.parametrize("h_s, duration, pattern", [
+    ("1e-7", "2", r"h_s = 1e-07 s is under 1e-06 s, the shortest sample period"),
+    ("3", "2", r"--duration 2 s is shorter than one sample of the arm's h_s = 3 s"),
+    ("1e-6", "10", r"--duration 10 s at the arm's h_s = 1e-06 s is 1e\+07 samples; at most"),
+])
+def test_synth_refuses_an_arm_sample_period_it_cannot_write(h_s, duration, pattern, tmp_path,
+                                                             capsys):
+    # hostile6: h_s = 1e-7 ran 2e7 samples (minutes, then a file the reader refuses);
+    # h_s = 1000 wrote a 1-row file no tool reads
+    arm = tmp_path / "a.toml"
+    arm.write_text(f"h_s = {h_s}\n[[joint]]\n[[link]]\nm = 0.5\nl = 0.1\nlc = 0.05\nI = 0.001\n")
+    _refused(capsys, ["synth", "--arm", arm, "--duration", duration, "-o", tmp_path / "x.csv"],
+             pattern)
+    assert not (tmp_path / "x.csv").exists()

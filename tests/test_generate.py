@@ -261,3 +261,55 @@ def test_cli_refuses_a_plant_built_for_another_arm(fmus3, fmu_dir, tmp_path, cap
     # the reference arm file and the 2-DOF plant built without it are the same arm
     assert _cli("--arm", str(ARMS / "reference_2dof.toml"), "--fmu-dir", str(fmu_dir), "-o",
                 str(tmp_path / "s.toml")) == 0
+
+
+def test_any_name_or_path_is_written_as_one_toml_line(tmp_path):
+    # hostile6: a newline or DEL in --name, the arm file's name, a module name or --fmu-dir
+    # broke the written TOML (a traceback); a name that is not UTF-8 crashed the write
+    text = (ARMS / "example_3joint.toml").read_text()
+    arm = tmp_path / "we\nird.toml"
+    arm.write_text(text.replace('[module.wrist]', '[module."wr\\nist"]')
+                   .replace('module = "wrist"', 'module = "wr\\nist"'))
+    name = 'a\x7fb\nc"\\'
+    doc = tomllib.loads(scenario_text(arm, tmp_path / "o\nut.toml", name=name,
+                                      fmu_dir=tmp_path / "x\ny", stop_time=1.0))
+    assert doc["name"] == name
+    assert doc["components"]["plant"]["fmu"] == "x\ny/MRMPlant.fmu"
+    with pytest.raises(ParameterError, match=r"^--name .* is not valid UTF-8"):
+        scenario_text(ARMS / "reference_2dof.toml", tmp_path / "s.toml", name="\udcff")
+    with pytest.raises(ParameterError, match=r"^--fmu-dir .* is not valid UTF-8"):
+        scenario_text(ARMS / "reference_2dof.toml", tmp_path / "s.toml", fmu_dir="\udcff")
+
+
+@pytest.mark.parametrize("model", ["MRMPlant", "TrajectoryGenerator", "RarkfEstimator",
+                                   "DecentralizedController"])
+def test_cli_refuses_an_output_onto_one_of_its_fmus(model, tmp_path, capsys):
+    # hostile6: -o DIR/MRMPlant.fmu with --fmu-dir DIR overwrote the plant FMU with the text
+    fdir = tmp_path / "fmus"
+    fdir.mkdir()
+    fmu = fdir / f"{model}.fmu"
+    fmu.write_bytes(b"not touched")
+    assert _cli("--arm", str(ARMS / "reference_2dof.toml"), "--fmu-dir", str(fdir),
+                "-o", str(fmu)) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"is the input file {fmu}" in err, err
+    assert fmu.read_bytes() == b"not touched"
+
+
+def test_cli_refuses_an_fmu_dir_that_is_a_file(tmp_path, capsys):
+    # hostile6: --fmu-dir ARM.toml wrote a scenario naming ARM.toml/MRMPlant.fmu
+    out = tmp_path / "s.toml"
+    assert _cli("--arm", str(ARMS / "reference_2dof.toml"), "--fmu-dir",
+                str(ARMS / "reference_2dof.toml"), "-o", str(out)) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--fmu-dir" in err and "is a file, expected" in err, err
+    assert not out.exists()
+
+
+def test_cli_refuses_an_ssp_output_name(tmp_path, capsys):
+    # hostile6: -o s.ssp wrote TOML that `run s.ssp` then refused as a damaged zip
+    out = tmp_path / "s.ssp"
+    assert _cli("--arm", str(ARMS / "reference_2dof.toml"), "-o", str(out)) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "writes a TOML scenario" in err, err
+    assert not out.exists()
