@@ -17,6 +17,7 @@ import argparse
 import csv
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
@@ -669,8 +670,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser with the project's one-line refusal (README, "Bad input"): a wrong type
+    or a missing option is one stderr line and exit 2, not the usage block and then the line."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="mrm-cosim", description=__doc__.splitlines()[0])
+    ap = _Parser(prog="mrm-cosim", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
     b = sub.add_parser("build", help="build the project's four FMUs")
     b.add_argument("--out", default="build/fmus", help="folder for the FMUs (default build/fmus)")

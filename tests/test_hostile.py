@@ -518,3 +518,21 @@ def test_an_fmu_of_another_version_is_named_for_a_rebuild(fmu_dir):
                      r"version of mrm-cosim does not know \(W_old\): it was built by another "
                      r"version; rebuild it", msg), msg
     assert check_parameter_ranges("estimator_1", info, {}) == []
+
+
+@pytest.mark.parametrize("args, pattern", [
+    (["scenario", "--arm", "a.toml", "-o", "s.toml", "--stop-time", "abc"],
+     r"^mrm-cosim scenario: error: argument --stop-time: invalid float value: 'abc'"),
+    (["build", "--fmi", "4"], r"^mrm-cosim build: error: argument --fmi: invalid choice"),
+    (["synth", "--duration", "2"], r"^mrm-cosim synth: error: .*-o"),
+    (["nonsense"], r"^mrm-cosim: error: argument command: invalid choice"),
+])
+def test_option_errors_are_one_line(capsys, args, pattern):
+    """argparse's own refusals (a wrong type, a missing option, an unknown command) are one
+    line and exit 2, like every other refusal (README, "Bad input")."""
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    assert exc.value.code == 2
+    err = [x for x in capsys.readouterr().err.splitlines() if x.strip()]
+    assert len(err) == 1, err
+    assert re.search(pattern, err[0]), err[0]
