@@ -36,6 +36,7 @@ from mrm_cosim.plant.chain import (
 )
 from mrm_cosim.plant.dynamics import N_COARSE, N_SUB
 from mrm_cosim.plant.model import DivergenceError
+from mrm_cosim.plant.stepper import BAD_INPUT, BAD_STEP, DIVERGED, NEED_NOISE, OK, step_problem
 from mrm_cosim.ports import (
     PLANT_INT_PARAMS,
     Port,
@@ -46,8 +47,7 @@ from mrm_cosim.ports import (
 
 _ARM_LEVEL = ("g", "h_s", "m_p", "seed")
 _NOISE_BLOCK = 4096
-#: status codes of :func:`step_io` (as ``stepper``)
-OK, BAD_STEP, BAD_INPUT, DIVERGED, NEED_NOISE = 0, 1, 2, 3, 4
+# step_io returns the status codes of plant.stepper (OK, BAD_STEP, BAD_INPUT, DIVERGED, NEED_NOISE)
 
 
 def parameter_names(n: int) -> list[str]:
@@ -250,12 +250,7 @@ class ArmStepper:
                 self.w[k_at] -= len(self._noise)
                 self._noise = self.rng.standard_normal((_NOISE_BLOCK, self.n))
             return self.advance(cmd, t, h)
-        if rc == BAD_STEP:
-            return (f"communication step {h!r} s is not a positive multiple of the plant's sample"
-                    f" period h_s = {self._hs!r} s")
-        if rc == BAD_INPUT:
-            return f"input tau_cmd is not finite at t = {t:.6g} s: {tuple(cmd.tolist())}"
-        return f"plant state diverged in the step from t = {t:.6g} s (h = {h:g} s)"
+        return step_problem(rc, t, h, self._hs, tuple(cmd.tolist()))
 
     def warm_up(self) -> None:
         """Compile the step kernel now (or load it from numba's cache) on a copy of the state."""

@@ -92,6 +92,17 @@ W_SIZE = W_K + 5
 OK, BAD_STEP, BAD_INPUT, DIVERGED, NEED_NOISE = 0, 1, 2, 3, 4
 
 
+def step_problem(rc: int, t: float, h: float, h_s: float, tau_cmd: tuple[float, ...]) -> str:
+    """The FMU log's line for a step that returned ``rc`` (:data:`BAD_STEP`,
+    :data:`BAD_INPUT` or :data:`DIVERGED`), for the 2-DOF and the N-joint stepper alike."""
+    if rc == BAD_STEP:
+        return (f"communication step {h!r} s is not a positive multiple of the plant's sample"
+                f" period h_s = {h_s!r} s")
+    if rc == BAD_INPUT:
+        return f"input tau_cmd is not finite at t = {t:.6g} s: {tuple(float(x) for x in tau_cmd)}"
+    return f"plant state diverged in the step from t = {t:.6g} s (h = {h:g} s)"
+
+
 @nb.njit(cache=True)
 def step_io(w: np.ndarray, p: np.ndarray, noise: np.ndarray, tau_cmd1: float, tau_cmd2: float,
             h: float) -> int:
@@ -219,12 +230,7 @@ class PlantStepper:
                 self.w[W_K] -= len(self._noise)
                 self._noise = self.sensors.rng.standard_normal((_NOISE_BLOCK, 2))
             return self.advance(tau_cmd_1, tau_cmd_2, t, h)
-        if rc == BAD_STEP:
-            return (f"communication step {h!r} s is not a positive multiple of the plant's sample"
-                    f" period h_s = {self._hs!r} s")
-        if rc == BAD_INPUT:
-            return f"input tau_cmd is not finite at t = {t:.6g} s: ({tau_cmd_1}, {tau_cmd_2})"
-        return f"plant state diverged in the step from t = {t:.6g} s (h = {h:g} s)"
+        return step_problem(rc, t, h, self._hs, (tau_cmd_1, tau_cmd_2))
 
     def warm_up(self) -> None:
         """Compile the step kernel now (or load it from numba's cache), with one step on a copy
