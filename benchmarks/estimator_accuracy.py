@@ -192,7 +192,7 @@ def main() -> None:
     datasets: dict[str, dict] = {"reference": {n: d[n] for n in d.dtype.names}}
     p = EstimatorParams()
     print(
-        f"defaults: T_adapt={p.T_adapt:g} s nis_target={p.nis_target:g} "
+        f"defaults: T_adapt={p.T_adapt:g} s "
         f"nis_target5={p.nis_target5:g} f {p.f_min:g}..{p.f_max:g} Hz (start {p.f_init:g}) "
         f"rho={p.rho:g} sigma_tau={p.sigma_tau:g} beta_min={p.beta_min:g} | low-pass "
         f"f={p.omega / 2 / math.pi:g} Hz zeta={p.zeta:g} | A_ke={p.A_ke:g} ke_adapt={p.ke_adapt}"

@@ -12,7 +12,8 @@ compared with the true flexspline torque ``tau_f`` over the whole run.
 Sets (disjoint arms and seeds):
 
 * TRAINING: arms C and D below, seeds 101..103. The few constants of ``EstimatorParams``
-  (adaptation time constant, NIS targets, robust-branch floor) were chosen on this set only.
+  (adaptation time constant, method 5's NIS target, robust-branch floor) were chosen on this
+  set only.
 * TEST: arm A = the reference arm (``ArmParams()``, ``reference_mrm2.toml``) and arm B (gamma 120,
   stiffer flexspline, 8192-count motor encoder, 0.5 ms), seeds 1..3.
 
@@ -131,8 +132,7 @@ def run_case(case: tuple[str, str, ArmParams, int, float]) -> list[dict]:
 
 #: the training grid behind the defaults (``--set train --tune``); one entry per method
 TUNE_GRID: dict[int, dict[str, tuple[float, ...]]] = {
-    4: {"nis_target": (1.1, 1.25), "beta_min": (3.0, 4.0, 6.0), "T_adapt": (0.05, 0.1),
-        "T_lag": (0.02, 0.04)},
+    4: {"beta_min": (2.0, 3.0, 4.0), "T_adapt": (0.03, 0.05, 0.1)},
     5: {"nis_target5": (0.8, 1.0, 1.25), "beta_min": (3.0, 6.0, 9.0)},
 }
 

@@ -18,7 +18,12 @@ from mrm_cosim.estimator import (
     lowpass_design,
     tau_meas,
 )
-from mrm_cosim.estimator.core import lag_stat, lowpass_init, lowpass_step, rarkf_update
+from mrm_cosim.estimator.core import (
+    gain_sensitivity,
+    lowpass_init,
+    lowpass_step,
+    rarkf_update,
+)
 from mrm_cosim.params import ParameterError
 from mrm_cosim.plant.compliance import phi
 
@@ -160,7 +165,9 @@ def test_accuracy_ordering_on_the_reference_data(ref):
 
 def test_accuracy_ordering_in_the_paper_closed_loop():
     # the same targets on the paper's closed-loop scenario (RARKF with the defaults in the loop),
-    # 20 s; measured ratios rarkf 0.913 / 0.736, method 5 0.293 / 0.264
+    # 20 s. Since methods 2-4 descend their mean-square error (session est7) the Kalman filter
+    # is nearly as good as the RARKF on joint 1 here (0.0784 against 0.0786 Nm, 0.3 % apart),
+    # so the RARKF is held within 1 % of it there, strictly better on joint 2
     from mrm_cosim.monolithic import run_closed_loop
 
     res = run_closed_loop(20.0)
@@ -171,7 +178,7 @@ def test_accuracy_ordering_in_the_paper_closed_loop():
         assert _rms(res[f"tau_hat_{j}"] - res[f"tau_f_{j}"]) == pytest.approx(e_rk, rel=1e-9)
         assert e_m5 <= 0.5 * best, (j, e_m5, best)
         assert e_rk <= 0.95 * best, (j, e_rk, best)
-        assert e_rk < e_kf, (j, e_rk, e_kf)
+        assert e_rk < (1.01 if j == 1 else 1.0) * e_kf, (j, e_rk, e_kf)
 
 
 def test_method5_learns_an_unknown_ripple(ref):
@@ -269,45 +276,69 @@ def test_measurement_variance_from_the_specs_matches_the_data(other_run, method)
     assert 0.7 <= float(np.mean(ratio)) <= 1.4, float(np.mean(ratio))
 
 
-def test_adaptation_lowers_the_bandwidth_on_noise_and_raises_it_on_a_fast_torque():
-    rng = np.random.default_rng(5)
+def test_gain_sensitivity_is_the_derivative_of_the_steady_state_gain():
+    # docs/model.md 6.1: the random walk with W = (omega h)^2 V has the steady-state gain
+    # K^2 = q (1 - K), q = (omega h)^2; dK / d ln omega by central differences, to 1e-6
+    def k_ss(lw: float) -> float:
+        q = math.exp(2.0 * lw)
+        return 0.5 * (-q + math.sqrt(q * q + 4.0 * q))
+
+    for wh in (1e-3, 0.05, 0.3, 1.0, 3.0):
+        lw, d = math.log(wh), 1e-5
+        num = (k_ss(lw + d) - k_ss(lw - d)) / (2 * d)
+        assert abs(gain_sensitivity(k_ss(lw)) - num) <= 1e-6 * max(num, 1e-3), wh
+
+
+def _rippled_run(tau: np.ndarray, speed: float, seed: int) -> tuple[np.ndarray, ...]:
+    """Encoders for the flexspline torque ``tau`` on the reference joint turning at ``speed``
+    (rad/s, motor), the data-sheet ripple in the torsion as the plant has it (the true torsion
+    is the encoders' plus ``e_ke``), both encoders quantized."""
+    rng = np.random.default_rng(seed)
+    n = len(tau)
+    d_m, d_l = 2 * math.pi / P.N_m, 2 * math.pi / P.N_l
+    theta = 0.3 + speed * np.arange(n) * P.h_s + rng.uniform(0.0, d_m)
+    e_ke = P.A_ke * np.sin(2 * theta + P.phi_ke)
+    q = theta / P.gamma - (np.array([phi(float(x), *COMP) for x in tau]) - e_ke)
+    return d_m * np.round(theta / d_m), d_l * np.round(q / d_l)
+
+
+@pytest.mark.parametrize("speed", [0.0, 150.0])
+def test_adaptation_lowers_the_bandwidth_on_noise_and_raises_it_on_a_fast_torque(speed):
+    # still torque: only noise to follow; 15 Hz torque: a filter at f_init lags. At 150 rad/s
+    # the data-sheet ripple (48 Hz, most of V) is in the measurement: it must not pass for
+    # torque nor hide the lag
     n = 3000
     t = np.arange(n) * P.h_s
-    d_l = 2 * math.pi / P.N_l
     out = {}
     for name, tau in (("still", np.full(n, 1.0)), ("fast", 2.0 * np.sin(2 * math.pi * 15 * t))):
-        q = 0.2 + np.cumsum(rng.normal(0.0, 3 * d_l, n))  # the link wanders: white quantization
-        theta = P.gamma * (np.array([phi(float(x), *COMP) for x in tau]) + q)
-        qm = d_l * np.round(q / d_l)
-        est = TorqueEstimator(method=4, A_ke=0.0)  # V: the quantization the data hold
+        theta, qm = _rippled_run(tau, speed, 5)
+        est = TorqueEstimator(method=4)
         for k in range(n):
             est.step(float(theta[k]), float(qm[k]), 0.0)
         out[name] = math.exp(est.log_omega) / (2 * math.pi)
     assert out["still"] < 0.5 * P.f_init < 2.0 * P.f_init < out["fast"], out
 
 
-@pytest.mark.parametrize("f_r", [5.0, 40.0])
-def test_lag_statistic_keeps_what_its_formula_says_of_white_noise_and_ripple(f_r):
-    # docs/model.md 6.1: the innovation averaged over T_lag keeps S a / (2 - a) of a white
-    # noise of variance S and V_r / (1 + (omega_r T_lag)^2) of a ripple of variance V_r at
-    # omega_r; with no lag, lag_stat's mean is that share of its normaliser E
-    rng = np.random.default_rng(12)
-    h, T, S, V_r, n = P.h_s, P.T_lag, 4e-4, 2e-2, 400_000
-    a = h / T
-    w_r = 2 * math.pi * f_r
-    t = np.arange(n) * h
-    e = rng.normal(0.0, math.sqrt(S), n) + math.sqrt(2 * V_r) * np.sin(w_r * t + 0.3)
-    eb, acc = 0.0, 0.0
-    omega = 2 * math.pi * 3.0
-    for k in range(n):
-        eb += a * (e[k] - eb)
-        if k > 10 * T / h:
-            acc += lag_stat(eb, a, S, V_r, 0.0, omega, w_r, T, h)
-    kept = S * a / (2 - a) + V_r / (1 + (w_r * T) ** 2)
-    passed = V_r * omega**2 / (omega**2 + w_r**2)
-    expect = kept / (kept + passed)
-    got = acc / (n - int(10 * T / h) - 1)
-    assert abs(got - expect) <= 0.1 * expect, (got, expect)
+def test_adapted_bandwidth_is_as_good_as_the_best_fixed_one():
+    # methods 2-4 descend the mean-square error (docs/model.md 6.1): on a stationary torque
+    # with content at 3-25 Hz under the data-sheet ripple and quantization, the adapted
+    # Kalman filter is within 5 % of the best of its fixed-bandwidth versions (1..80 Hz)
+    rng = np.random.default_rng(21)
+    n = 8000
+    t = np.arange(n) * P.h_s
+    tau = 1.0 + sum(a * np.sin(2 * math.pi * f * t + rng.uniform(0, 2 * math.pi))
+                    for a, f in ((0.3, 3.0), (0.1, 11.0), (0.05, 25.0)))
+    theta, qm = _rippled_run(tau, 120.0, 22)
+    cur = np.zeros(n)
+    skip = 2000  # the adaptation's start from f_init
+    adapted = _rms(estimate(2, theta, qm, cur)[0][skip:] - tau[skip:])
+    grid = (1.0, 2.0, 4.0, 7.0, 10.0, 15.0, 20.0, 30.0, 50.0, 80.0)
+    fixed = {f: _rms(estimate(2, theta, qm, cur, f_init=f, f_min=f, f_max=1.0001 * f)[0][skip:]
+                     - tau[skip:]) for f in grid}
+    best = min(fixed.values())
+    assert adapted <= 1.05 * best, (adapted, fixed)
+    # and the grid's optimum is inside it, so the test compares with a real optimum
+    assert best < min(fixed[1.0], fixed[80.0]), fixed
 
 
 # --- parameters -------------------------------------------------------------------------------

@@ -133,77 +133,71 @@ def rw_process_var(log_omega: float, V: float, h: float) -> float:
 def adapt_log_omega(
     log_omega: float, nis: float, rate: float, target: float, lo: float, hi: float
 ) -> float:
-    """One step of the rule that adapts the bandwidth (docs/model.md 6.1).
+    """One step of the rule that adapts the bandwidth of method 5 (docs/model.md 6.1).
 
     ``log omega += rate (min(nis, 9 target) - target)``, clipped to ``[lo, hi]``: a
     stochastic-approximation rule that drives the mean of the statistic ``nis`` to ``target``,
     i.e. an exponential forgetting average with time constant ``h / rate``. ``nis`` is the
-    normalised innovation squared ``e^2 / S`` (method 5: covariance matching) or the lag
-    statistic :func:`lag_stat` (methods 2-4). Values above target (a lagging filter) raise the
-    bandwidth, below it (a filter that follows the noise) lower it. The clip at ``9 target``
-    (3 sigma) keeps one outlier from moving the bandwidth by more than ``8 rate target``.
+    normalised innovation squared ``e^2 / S`` (method 5: covariance matching; methods 2-4
+    descend the error instead, :func:`descend_log_omega`). Values above target (a lagging
+    filter) raise the bandwidth, below it (a filter that follows the noise) lower it. The clip
+    at ``9 target`` (3 sigma) keeps one outlier from moving the bandwidth by more than
+    ``8 rate target``.
     """
     n = nis if nis < 9.0 * target else 9.0 * target
     lw = log_omega + rate * (n - target)
     return lo if lw < lo else hi if lw > hi else lw
 
 
-def lag_stat(
-    e_bar: float,
-    a: float,
-    S_white: float,
-    V_ripple: float,
-    V_quant: float,
-    omega: float,
-    omega_r: float,
-    T_lag: float,
-    h: float,
+#: the normalised gradient sample of :func:`descend_log_omega` is clipped at this many of its
+#: standard deviations, so that one outlier moves the bandwidth by at most ``3 rate``
+GRAD_CLIP = 3.0
+
+
+def gain_sensitivity(K: float) -> float:
+    """``dK / d ln omega`` of the random walk's steady-state Kalman gain (docs/model.md 6.1).
+
+    With ``q = W / V = (omega h)^2`` (:func:`rw_process_var`) the steady-state gain solves
+    ``K^2 = q (1 - K)``, so ``dK / dq = (1 - K) / (2 K + q)`` and, with ``dq / d ln omega = 2 q``,
+    ``dK / d ln omega = 2 K (1 - K) / (2 - K)`` (``K`` for ``K << 1``, 0 at ``K = 1``).
+    """
+    return 2.0 * K * (1.0 - K) / (2.0 - K)
+
+
+def descend_log_omega(
+    log_omega: float, g: float, m_r: float, m_psi: float, rate: float, lo: float, hi: float
 ) -> float:
-    """Normalised square of the averaged innovation, the statistic that adapts the bandwidth of
-    methods 2-4 (docs/model.md section 6.1).
+    """One step of the rule that adapts the bandwidth of methods 2-4 (docs/model.md 6.1):
+    stochastic gradient descent of the estimate's mean-square error in ``ln omega``.
 
     Parameters
     ----------
-    e_bar : float
-        The innovation ``e = y - x-`` through a first-order average of time constant ``T_lag``
-        (``e_bar += a (e - e_bar)``, ``a = h / T_lag``).
-    a : float
-        That average's gain per sample.
-    S_white : float
-        White part of the innovation variance, ``P- + V_quant``.
-    V_ripple, V_quant : float
-        Measurement variance of the kinematic-error ripple and of the quantization (N.m^2).
-    omega, omega_r : float
-        The filter's bandwidth and the ripple's frequency ``2 |theta_dot|`` (rad/s).
-    T_lag, h : float
-        Averaging time and sample period (s).
+    log_omega : float
+        The bandwidth ``ln(omega / (rad/s))``.
+    g : float
+        A sample of minus half the gradient, ``-((x - y_c) psi + K' V_q)``: ``x`` the
+        estimate, ``y_c`` the measurement with the data-sheet ripple added back (its error is
+        the quantization, variance ``V_q``), ``psi = dx / d ln omega``, ``K'`` of
+        :func:`gain_sensitivity`.
+    m_r, m_psi : float
+        Running means of ``(x - y_c)^2`` and ``psi^2``: ``g / sqrt(m_r m_psi)`` is a
+        correlation, scale-free, so that one ``rate`` fits any torque and noise level.
+    rate, lo, hi : float
+        Step per sample ``h / T_adapt`` and the clip of ``ln omega``.
 
     Returns
     -------
     float
-        ``e_bar^2 / E``, ``E = S_white a / (2 - a) + V_ripple / (1 + (omega_r T_lag)^2)
-        + V_ripple omega^2 / (omega^2 + omega_r^2) + V_quant omega h / 2``.
-
-    Notes
-    -----
-    The uncompensated ripple is a narrow-band noise at the known frequency ``omega_r``, not
-    white: in the instantaneous ``e^2 / S`` it hides a lag of its own size. Averaging over
-    ``T_lag`` removes the ripple (by ``1 / (1 + (omega_r T_lag)^2)``) and the white noise
-    (by ``a / (2 - a)``) but keeps the bias of a lagging filter. The first two terms of ``E``
-    are what the average keeps of the noise; the last two are the noise the filter passes at
-    ``omega`` (the ripple through a first-order low-pass, the white part over its noise
-    bandwidth ``omega / 2``). A first-order filter on a ramp has the least mean-square error
-    when its squared lag equals the noise it passes, so driving ``e_bar^2 / E`` to a target
-    near 1 balances lag and noise instead of matching the innovation's variance.
+        ``ln omega + rate clip(g / sqrt(m_r m_psi), +-GRAD_CLIP)``, clipped to ``[lo, hi]``
+        (unchanged while the means are still zero).
     """
-    w2 = omega * omega
-    E = (
-        S_white * a / (2.0 - a)
-        + V_ripple / (1.0 + (omega_r * T_lag) ** 2)
-        + V_ripple * w2 / (w2 + omega_r * omega_r)
-        + V_quant * omega * h * 0.5
-    )
-    return e_bar * e_bar / E
+    den = m_r * m_psi
+    if den <= 0.0:
+        return log_omega
+    z = g / math.sqrt(den)
+    z = GRAD_CLIP if z > GRAD_CLIP else -GRAD_CLIP if z < -GRAD_CLIP else z
+    lw = log_omega + rate * z
+    return lo if lw < lo else hi if lw > hi else lw
 
 
 def kf_predict(x: float, P: float, W: float) -> tuple[float, float]:

@@ -6,9 +6,10 @@ runs one sample; :func:`estimate` runs a whole record. Methods (``EstimatorParam
 0. unfiltered: ``tau_hat = tau_meas`` of eq. (13);
 1. second-order low-pass ``omega^2 / (s^2 + 2 zeta omega s + omega^2)``, ZOH-discretized;
 2. Kalman filter, random walk ``x = tau_f``: measurement variance ``V_k`` from the sensor
-   specifications at the current torque, process variance ``W_k`` adapted on line so that
-   the filter's squared lag balances the noise it passes, with the ripple (at twice the motor
-   speed) told apart from lag by averaging the innovation (docs/model.md section 6.1);
+   specifications at the current torque, process variance ``W_k`` adapted on line by
+   stochastic gradient descent of the estimate's mean-square error, the error judged against
+   the measurement with the data-sheet ripple added back (whose error is the quantization
+   alone), while the filter itself runs on eq. (13) (docs/model.md section 6.1);
 3. AREKF: the RARKF with ``beta = beta_min`` (its ref. [10]);
 4. RARKF as docs/model.md section 6 (``beta_k`` from the current, eq. (31)) on that Kalman
    filter: with ``robust = 0`` methods 3 and 4 are method 2 exactly;
@@ -34,8 +35,9 @@ import numpy as np
 
 from mrm_cosim.estimator.core import (
     adapt_log_omega,
+    descend_log_omega,
+    gain_sensitivity,
     kf_predict,
-    lag_stat,
     lowpass_design,
     lowpass_init,
     rarkf_update,
@@ -64,8 +66,10 @@ class TorqueEstimator:
         innovation variance.
     log_omega : float
         Adapted bandwidth ``ln(omega / (rad/s))`` of the torque random walk (methods 2-5).
-    e_bar : float
-        The innovation averaged over ``T_lag`` (methods 2-4, :func:`~.core.lag_stat`).
+    psi, m_r, m_psi : float
+        Methods 2-4: the sensitivity ``d x / d ln omega`` of the estimate to the bandwidth, and
+        the running means of the squared error against the ripple-compensated measurement and
+        of ``psi^2`` (:func:`~.core.descend_log_omega`).
     V : float
         Measurement variance of the last sample (N.m^2), from the sensor specifications.
     z1, z2 : float
@@ -91,12 +95,10 @@ class TorqueEstimator:
         self._vt = torsion_noise_var(
             float(p.N_m), float(p.N_l), self._g, float(p.A_ke), ripple=self.method != 5
         )
-        # its quantization part (white); the rest is the ripple, a narrow-band noise at twice
-        # the motor angle, which the lag statistic of methods 2-4 treats as such
+        # its quantization part: the error of the ripple-compensated measurement against which
+        # methods 2-4 judge their own error (docs/model.md 6.1)
         self._vq = torsion_noise_var(float(p.N_m), float(p.N_l), self._g, 0.0, ripple=False)
-        self._lag = self.method != 5
-        self._T_lag = float(p.T_lag)
-        self._a_lag = min(self._h / self._T_lag, 1.0)
+        self._descend = self.method != 5
         self._rho = float(p.rho)
         self._beta_min = float(p.beta_min)
         # eq. (31) on the current: sigma (1/A) = sigma_tau (1/N.m) times the link-side torque
@@ -107,7 +109,7 @@ class TorqueEstimator:
         # the current's own noise (Gaussian + ADC step) does not count as load
         self._i_noise = 2.0 * math.sqrt(float(p.sigma_i) ** 2 + float(p.lsb_i) ** 2 / 12.0)
         self._rate = self._h / float(p.T_adapt)
-        self._target = float(p.nis_target5 if self.method == 5 else p.nis_target)
+        self._target = float(p.nis_target5)
         self._lw0 = math.log(2.0 * math.pi * float(p.f_init))
         self._lw_lo = math.log(2.0 * math.pi * float(p.f_min))
         self._lw_hi = math.log(2.0 * math.pi * min(float(p.f_max), 0.25 / self._h))
@@ -132,8 +134,7 @@ class TorqueEstimator:
         self.P = 0.0
         self.V = 0.0
         self.sbar = 0.0
-        self.e_bar = 0.0
-        self._th = 0.0  # previous motor encoder (ripple frequency)
+        self.psi = self.m_r = self.m_psi = 0.0
         self.log_omega = self._lw0
         self.z1 = 0.0
         self.z2 = 0.0
@@ -199,33 +200,45 @@ class TorqueEstimator:
             V = self._vt / (comp * comp)
             self.V = V
             if first:
-                self.x, self.P, self.sbar, self.e_bar = y, V, 0.0, 0.0
+                self.x, self.P, self.sbar = y, V, 0.0
+                self.psi = self.m_r = self.m_psi = 0.0
             else:
                 h = self._h
                 xp, Pp = kf_predict(self.x, self.P, rw_process_var(self.log_omega, V, h))
                 e = y - xp
-                if self._lag:
-                    # methods 2-4: balance lag and passed noise (lag_stat, docs/model.md 6.1)
-                    Vq = self._vq / (comp * comp)
-                    self.e_bar += self._a_lag * (e - self.e_bar)
-                    z = lag_stat(
-                        self.e_bar, self._a_lag, Pp + Vq, V - Vq, Vq,
-                        math.exp(self.log_omega), 2.0 * abs(theta_meas - self._th) / h,
-                        self._T_lag, h,
-                    )
-                else:
+                if not self._descend:
                     # method 5: white quantization only, the innovation's variance is matched
-                    z = e * e / (Pp + V)
-                self.log_omega = adapt_log_omega(
-                    self.log_omega, z, self._rate, self._target, self._lw_lo, self._lw_hi
-                )
+                    self.log_omega = adapt_log_omega(
+                        self.log_omega, e * e / (Pp + V), self._rate, self._target,
+                        self._lw_lo, self._lw_hi,
+                    )
                 a = abs(current) - self._i_noise
                 self.x, self.P, self.sbar, mode = rarkf_update(
                     xp, Pp, y, self.sbar, a if a > 0.0 else 0.0, V, self._rho, self._sigma,
                     self._robust, self._beta_min,
                 )
+                if self._descend:
+                    # methods 2-4 (docs/model.md 6.1): descend the mean-square error. Its
+                    # reference is the measurement with the data-sheet ripple added back
+                    # (linearised, the ripple is 1e-4 rad): that one errs by the quantization
+                    # only, so the ripple, which is not white, cannot pass for torque
+                    r = self.x - (
+                        y + (self._Ac * math.sin(2.0 * theta_meas)
+                             + self._As * math.cos(2.0 * theta_meas)) / comp
+                    )
+                    K = self.P / V  # the gain just used, robust branch included
+                    dK = gain_sensitivity(K)
+                    self.psi = (1.0 - K) * self.psi + dK * e
+                    rate = self._rate
+                    self.m_r += rate * (r * r - self.m_r)
+                    self.m_psi += rate * (self.psi * self.psi - self.m_psi)
+                    # -(x - y_c) psi - K' V_q: the quantization y_c shares with y correlates
+                    # with x through this sample's gain, K' V_q of the product's mean
+                    self.log_omega = descend_log_omega(
+                        self.log_omega, -(r * self.psi + dK * self._vq / (comp * comp)),
+                        self.m_r, self.m_psi, rate, self._lw_lo, self._lw_hi,
+                    )
             out = self.x
-            self._th = theta_meas
         self.tau_hat, self.tau_meas, self.mode = out, tm, mode
         return out, tm, mode
 

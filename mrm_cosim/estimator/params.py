@@ -146,13 +146,6 @@ class EstimatorParams:
     T_adapt: float = param(
         0.05, "s", "time constant of the rule that adapts the bandwidth", **POS
     )
-    nis_target: float = param(
-        1.25, "1", "methods 2-4: target of the normalised squared averaged innovation"
-        " (1 = squared lag equal to the noise the filter passes)", **POS
-    )
-    T_lag: float = param(
-        0.04, "s", "methods 2-4: averaging time of the innovation in the lag statistic", **POS
-    )
     nis_target5: float = param(
         1.0, "1", "innovation matching, method 5: target mean of e^2/S", **POS
     )
