@@ -154,7 +154,7 @@ def _accuracy(data, j: int) -> tuple[float, float, float, float]:
 def test_accuracy_ordering_on_the_reference_data(ref):
     # the targets with the default parameters (chosen on other, synthetic runs:
     # benchmarks/estimator_crossval.py); the best low-pass reaches its first-order limit
-    # (zeta >> 1) here, 0.121 / 0.0755 Nm; measured ratios rarkf 0.837 / 0.939, method 5
+    # (zeta >> 1) here, 0.121 / 0.0755 Nm; measured ratios rarkf 0.847 / 0.967, method 5
     # 0.153 / 0.221 (params.py docstring)
     for j in (1, 2):
         e_kf, e_rk, e_m5, best = _accuracy(ref, j)

@@ -14,8 +14,8 @@ on a TRAINING set of synthetic runs only (``benchmarks/estimator_crossval.py --s
 --tune``: arms C and D of that file, gamma 80 / 160, 500 Hz / 2 kHz, six excitation kinds),
 never on the reference data or ``tests/data``:
 
-* bandwidth adaptation (docs/model.md 6.1) ``T_adapt = 0.05 s``; methods 2-4 balance lag against
-  passed noise with the innovation averaged over ``T_lag = 0.04 s`` and ``nis_target = 1.25``;
+* bandwidth adaptation (docs/model.md 6.1) ``T_adapt = 0.05 s``; methods 2-4 descend their
+  mean-square error (judged against the measurement with the data-sheet ripple added back),
   method 5 matches the innovation variance, ``nis_target5 = 1.0``; bandwidth
   ``f_min..f_max = 0.2..100 Hz`` from ``f_init = 10 Hz``;
 * robust branch ``rho = 0.3``, ``beta_min = 3`` (the branch fires for innovations about
@@ -24,20 +24,17 @@ never on the reference data or ``tests/data``:
 
 Training figures (arms C, D x 6 excitations x seeds 101..103, 72 joint cases), RMS error vs the
 true ``tau_f`` over 10 s runs as a ratio to the best 2nd-order Butterworth of each case and
-joint (cutoff 2..50 Hz chosen with the truth): RARKF median 0.832, worst 1.207 (arm D,
-sines_slow, joint 2), 8 cases above 1, joint 1 worst 1.127. With the former rule (the
-instantaneous ``e^2 / S`` for methods 2-4, ``T_adapt = 0.1 s``) the same cases gave median
-0.821, worst 1.252 (arm C, sines_fast, joint 1), 11 above 1. Neighbours (median / worst;
-``T_lag = 0.04 s`` unless said): ``T_adapt = 0.1 s`` 0.825 / 1.213; with ``T_adapt = 0.1 s``
-and ``nis_target = 1.1``: the defaults' other values 0.830 / 1.216, ``beta_min`` 4 / 5 / 6
-0.847 / 0.862 / 0.886 (worst 1.151 / 1.186 / 1.214); with ``T_adapt = 0.1 s`` and
-``beta_min = 4``: ``nis_target`` 1.0 / 1.25 0.845 / 0.846 (worst 1.139 / 1.168), and at 1.25
-``T_lag = 0.02 s`` 0.852 / 1.167. ``beta_min = 4`` has the better worst case and tracks the
-paper's loop better, but the RARKF then loses to the low-pass in that loop (joint 1: 1.00x the
-best low-pass of tests/test_estimator.py's grid, 0.92x at 3), so 3 stays. ``T_adapt = 0.05 s``
-was chosen on the paper scenario's tracking (80 s, joint 2 max 1.56e-4 rad against 1.79e-4 at
-0.1 s; joint 1 RMS 1.10e-4 against 1.08e-4, max 2.59e-4 against 2.45e-4). The test set (other
-arms, other seeds) is in ``docs/estimator_crossval.md``.
+joint (cutoff 2..50 Hz chosen with the truth), measured with the current plant (session est7):
+RARKF median 0.826, worst 1.019 (arm D, sines_slow, joint 2, whose best Butterworth is at the
+grid's 2 Hz edge), 3 cases above 1 (all arm D joint 2, <= 1.019), joint 1 worst 0.969. The rule
+it replaced (the innovation averaged over ``T_lag = 0.04 s`` driven to ``nis_target = 1.25``)
+gave median 0.820, worst 1.056 (arm C, sines_fast, joint 1), 7 above 1 on the same runs; the
+Kalman filter (method 2) with the new rule 0.950 / 1.265. Neighbours of the defaults (median /
+worst): ``T_adapt`` 0.03 / 0.1 s 0.848 / 1.012, 0.844 / 1.027; ``beta_min`` 2 / 4 0.864 /
+1.605, 0.845 / 1.042; the gradient's clip at 1.5 / 6 sigma 0.839 / 1.019, 0.820 / 1.025 (3
+kept for the worst case). ``T_adapt = 0.05 s`` was first chosen on the paper scenario's
+tracking (80 s, joint 2 max 1.56e-4 rad against 1.79e-4 at 0.1 s, with the former rule). The
+test set (other arms, other seeds) is in ``docs/estimator_crossval.md``.
 
 On data not used for any choice (``benchmarks/estimator_accuracy.py``; ratios to the project's
 wider over-damped low-pass grid, f 1..200 Hz x zeta 0.5..50, whose best reaches its
@@ -46,14 +43,17 @@ first-order limit here), RMS error in N.m and ratio:
 ==========================  ===============  ===============
 data set                    joint 1          joint 2
 ==========================  ===============  ===============
-reference, RARKF            0.1013 (0.837)   0.0709 (0.939)
-reference, Kalman           0.1092 (0.902)   0.0721 (0.955)
+reference, RARKF            0.1026 (0.847)   0.0730 (0.967)
+reference, Kalman           0.1105 (0.912)   0.0749 (0.992)
 reference, method 5         0.0185 (0.153)   0.0167 (0.221)
-closed loop 20 s, RARKF     0.0902 (0.913)   0.0346 (0.736)
-closed loop 20 s, Kalman    0.1083 (1.096)   0.0383 (0.814)
-closed loop 20 s, method 5  0.0289 (0.293)   0.0124 (0.264)
+closed loop 20 s, RARKF     0.0786 (0.803)   0.0357 (0.768)
+closed loop 20 s, Kalman    0.0784 (0.800)   0.0464 (0.997)
+closed loop 20 s, method 5  0.0296 (0.302)   0.0126 (0.271)
 ==========================  ===============  ===============
 
+(the rule before session est7, the averaged-innovation lag statistic: reference RARKF 0.837 /
+0.939, closed loop 0.913 / 0.736; the closed loop's ratios are to tests/test_estimator.py's
+low-pass grid, 0.0979 / 0.0465 N.m)
 (reference: ``tests/data/reference_nominal.csv.gz``; closed loop:
 ``mrm_cosim.monolithic.run_closed_loop(20.0)``, RARKF with these defaults in the loop.) The
 former hand-tuned values (``W = 1e-7, V = 0.032, rho = 0.3, sigma = 2.5 /A`` and method 5's
