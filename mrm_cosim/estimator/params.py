@@ -24,7 +24,8 @@ never on the reference data or ``tests/data``:
 
 Training figures (arms C, D x 6 excitations x seeds 101..103, 72 joint cases), RMS error vs the
 true ``tau_f`` over 10 s runs as a ratio to the best 2nd-order Butterworth of each case and
-joint (cutoff 2..50 Hz chosen with the truth), measured with the current plant (session est7):
+joint (cutoff 2..50 Hz chosen with the truth), ``estimator_crossval.py --set train`` (session
+est7, the plant of that day):
 RARKF median 0.826, worst 1.019 (arm D, sines_slow, joint 2, whose best Butterworth is at the
 grid's 2 Hz edge), 3 cases above 1 (all arm D joint 2, <= 1.019), joint 1 worst 0.969. The rule
 it replaced (the innovation averaged over ``T_lag = 0.04 s`` driven to ``nis_target = 1.25``)
