@@ -17,14 +17,21 @@ Rules the adapters follow (each learned from a host; ``docs/fmu_errors.md`` has 
 The FMU's native shim (``mrm_cosim.fmi.native``, when the build had a C compiler) turns that log
 line into fmi2Error for the call that logged it and keeps its own error state; it also refuses
 forbidden ``fmi2Set*`` calls before they reach Python. The checks here stay for FMUs without it.
+The shim also offers each slave a buffer of its Real input and output values
+(:func:`attach_buffer`, docs/native_hosts.md "The value buffer"), from which it answers
+``fmi2GetReal``/``fmi2SetReal`` without entering Python: a slave that accepts it reads its inputs
+from the buffer when it needs them and writes its outputs there (:class:`ValueBuffer`).
 """
 
 from __future__ import annotations
 
 import ctypes
+import os
 import sys
 from abc import ABCMeta, abstractmethod
 from collections.abc import Callable, Iterable, Mapping
+from operator import attrgetter
+from pathlib import Path
 from types import FunctionType
 from typing import Any
 
@@ -46,6 +53,7 @@ def declare(slave: Fmi2Slave, ports: Iterable[Port],
     slave._mrm_in = {}  # vr -> attribute of a Real input (fast_set_real)
     slave._mrm_out = {}  # vr -> attribute of a Real output kept as an attribute (fast_get_real)
     slave._mrm_fixed = {}  # vr -> name, for what a host may not set after initialization
+    io: dict[int, tuple[bool, Callable[[Any], float], str]] = {}  # Real ports, for the buffer
     for p in ports:
         kind = Integer if p.type == "Integer" else Real
         start = starts.get(p.name, p.start) if p.causality != "output" else p.start
@@ -68,8 +76,109 @@ def declare(slave: Fmi2Slave, ports: Iterable[Port],
             slave._mrm_fixed[var.value_reference] = f"{p.name} is {_ARTICLE[p.causality]}"
         if p.type == "Real" and p.causality == "input":
             slave._mrm_in[var.value_reference] = p.name
-        elif p.type == "Real" and p.causality == "output" and p.name not in getters:
-            slave._mrm_out[var.value_reference] = p.name
+            io[var.value_reference] = (True, attrgetter(p.name), p.name)
+        elif p.type == "Real" and p.causality == "output":
+            if p.name not in getters:
+                slave._mrm_out[var.value_reference] = p.name
+            read = (attrgetter(p.name) if p.name not in getters
+                    else (lambda _slave, g=getters[p.name]: g()))
+            io[var.value_reference] = (False, read, p.name)
+    slave._mrm_buf = attach_buffer(slave, io)
+
+
+class _Offer(ctypes.Structure):
+    """The shim's ``mrm_offer`` (``shim.c.in``): the value buffer of the instance being made."""
+
+    _fields_ = [("version", ctypes.c_uint32), ("n", ctypes.c_uint32),
+                ("vrs", ctypes.POINTER(ctypes.c_uint32)),
+                ("is_input", ctypes.POINTER(ctypes.c_ubyte)),
+                ("values", ctypes.POINTER(ctypes.c_double)), ("served", ctypes.c_int32)]
+
+
+#: the layout of :class:`_Offer` this module reads (``OFFER_VERSION`` in ``shim.c.in``)
+OFFER_VERSION = 1
+
+
+class ValueBuffer:
+    """The shim's buffer of one instance's Real inputs and outputs, seen from the slave.
+
+    ``values`` is the C array itself (ctypes), ``array`` the same memory as numpy. The slave's
+    port attributes stay what its code reads and writes; :meth:`pull` copies the inputs the
+    host has set into them, :meth:`push` the outputs into the buffer. The slave is passed in,
+    not kept: the shim frees the buffer after the slave, which must not outlive it in a cycle.
+    """
+
+    __slots__ = ("values", "array", "inputs", "outputs", "slot")
+
+    def __init__(self, values: ctypes.Array, layout: list[tuple[int, bool]],
+                 io: Mapping[int, tuple[bool, Callable[[Any], float], str]]) -> None:
+        import numpy as np
+
+        self.values = values
+        self.array = np.frombuffer(values, dtype=np.float64)
+        #: (attribute, slot) of each input; (slot, reader) of each output
+        self.inputs = [(io[vr][2], i) for i, (vr, is_in) in enumerate(layout) if is_in]
+        self.outputs = [(i, io[vr][1]) for i, (vr, is_in) in enumerate(layout) if not is_in]
+        #: name -> slot
+        self.slot = {io[vr][2]: i for i, (vr, _) in enumerate(layout)}
+
+    def pull(self, slave: Any) -> None:
+        """The inputs' values in the buffer onto ``slave``'s attributes."""
+        v = self.values
+        for name, i in self.inputs:
+            setattr(slave, name, v[i])
+
+    def push(self, slave: Any) -> None:
+        """``slave``'s output values into the buffer."""
+        v = self.values
+        for i, read in self.outputs:
+            v[i] = read(slave)
+
+
+def attach_buffer(slave: Fmi2Slave, io: Mapping[int, tuple[bool, Callable[[Any], float], str]]
+                  ) -> ValueBuffer | None:
+    """Accept the value buffer the FMU's native shim offers while it creates this slave.
+
+    The shim (``shim.c.in``) offers, during ``fmi2Instantiate`` and ``fmi2Reset``, a buffer
+    with one slot per Real input and output of ``modelDescription.xml``; it is accepted only if
+    those are exactly this slave's Real ports ``io`` (value reference -> (is an input, reader of
+    the value, attribute name)). The slave's current values (start values) are written into it
+    and the shim told that it may answer ``fmi2GetReal`` and ``fmi2SetReal`` of these variables
+    from it from now on.
+
+    Returns
+    -------
+    ValueBuffer or None
+        None when there is nothing to accept: no shim (an FMU built without a C compiler, FMI
+        3, the slave used from Python directly), another layout, or no Real ports; the slave
+        then works through pythonfmu's calls only.
+    """
+    res = getattr(slave, "resources", None)
+    if not res or not io or not sys.platform.startswith("linux"):
+        return None
+    lib_path = Path(res).parent / "binaries" / "linux64" / f"{type(slave).__name__}.so"
+    try:  # the shim the host has loaded (RTLD_NOLOAD: never load a second copy)
+        offer = ctypes.CDLL(str(lib_path), mode=os.RTLD_NOLOAD | os.RTLD_LAZY).mrm_shim_offer
+    except (OSError, AttributeError):  # not loaded from there, or pythonfmu's own binary
+        return None
+    offer.restype = ctypes.POINTER(_Offer)
+    offer.argtypes = []
+    p = offer()
+    if not p:
+        return None
+    o = p.contents
+    if o.version != OFFER_VERSION or o.n == 0:
+        return None
+    layout = [(int(o.vrs[i]), bool(o.is_input[i])) for i in range(o.n)]
+    if layout != sorted((vr, is_in) for vr, (is_in, _, _) in io.items()):
+        return None
+    values = (ctypes.c_double * o.n).from_address(ctypes.addressof(o.values.contents))
+    buf = ValueBuffer(values, layout, io)
+    for name, i in buf.inputs:
+        values[i] = getattr(slave, name)
+    buf.push(slave)
+    o.served = 1
+    return buf
 
 
 #: per-instance start values in an FMU's resources (``mrm_cosim.cosim.ssp``: an SSP carries one
@@ -222,6 +331,18 @@ class FaultHandling:
 
     FMI = "fmi2"
     ERROR: Any = Fmi2Status.error
+    #: the shim's value buffer, if accepted (:func:`attach_buffer`; FMI 2 only)
+    _mrm_buf: ValueBuffer | None = None
+
+    def write_buffer(self, buf: ValueBuffer) -> None:
+        """Write the outputs into the shim's buffer (a subclass may do it faster)."""
+        buf.push(self)
+
+    def _sync_out(self, buf: ValueBuffer) -> None:
+        try:
+            self.write_buffer(buf)
+        except Exception as exc:  # noqa: BLE001 - a broken output getter
+            self.fail(f"writing the outputs failed: {_describe(exc)}")
 
     def fail(self, message: str) -> None:
         """Log ``message`` with the error status and enter the error state (kept until the
@@ -232,11 +353,16 @@ class FaultHandling:
 
     def exit_initialization_mode(self):
         self._mrm_initialized = True
+        buf = self._mrm_buf
         try:
+            if buf is not None:
+                buf.pull(self)  # start() reads the inputs (the estimator's first outputs)
             self.start()
         except Exception as exc:  # noqa: BLE001 - see the module doc
             self._core = None
             self.fail(f"initialization failed: {_describe(exc)}")
+        if buf is not None:
+            self._sync_out(buf)
 
     def do_step(self, current_time, step_size) -> bool:
         """One communication step of :meth:`step`; False in the error state or on failure."""
@@ -246,10 +372,15 @@ class FaultHandling:
         if self._core is None:
             self.fail(f"{self.FMI}DoStep before {self.FMI}ExitInitializationMode")
             return False
+        buf = self._mrm_buf
         try:
+            if buf is not None:
+                buf.pull(self)
             msg = self.step(current_time, step_size)
         except Exception as exc:  # noqa: BLE001
             msg = f"step from t = {current_time:.6g} s failed: {_describe(exc)}"
+        if buf is not None:  # also after a failure: the outputs as the step left them
+            self._sync_out(buf)
         if msg is None:
             return True
         self.fail(msg)
@@ -269,6 +400,8 @@ class FaultHandling:
             setter(self, vrs, values)
         except Exception as exc:  # noqa: BLE001 - an unknown reference, a wrong type
             self.fail(f"{self.FMI}Set{kind} failed: {_describe(exc)}")
+        if self._mrm_buf is not None:  # an output set before initialization (the shim's rules)
+            self._sync_out(self._mrm_buf)
 
     def _get(self, getter: Callable, kind: str, vrs: list[int], missing: object) -> list:
         try:
@@ -322,6 +455,8 @@ class MrmSlave(FaultHandling, Fmi2Slave, metaclass=_DefinedOnce):
             fast_set_real(self, vrs, values)
         except Exception as exc:  # noqa: BLE001 - an unknown reference, a wrong type
             self.fail(f"fmi2SetReal failed: {_describe(exc)}")
+        if self._mrm_buf is not None:  # the shim sends only what is not in the buffer here
+            self._sync_out(self._mrm_buf)
 
     def set_integer(self, vrs, values):
         self._set(Fmi2Slave.set_integer, "Integer", vrs, values)

@@ -50,7 +50,7 @@ _HANDWRITTEN = {"fmi2GetTypesPlatform", "fmi2GetVersion", "fmi2Instantiate", "fm
                 "fmi2SetDebugLogging", "fmi2EnterInitializationMode",
                 "fmi2ExitInitializationMode", "fmi2Terminate", "fmi2Reset", "fmi2DoStep",
                 "fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean", "fmi2SetString",
-                "fmi2GetBooleanStatus"}
+                "fmi2GetReal", "fmi2GetBooleanStatus"}
 
 #: the FMU-state functions: refused with fmi2Error (the FMUs declare canGetAndSetFMUstate and
 #: canSerializeFMUstate false; pythonfmu's binary returns fmi2OK from them and restores nothing)
@@ -223,6 +223,43 @@ def _c_tables(rules: dict[str, list[tuple[int, int, str]]], c_str: Callable[[str
     return "\n".join(lines)
 
 
+def buffer_layout(model_description: bytes | str) -> list[tuple[int, bool]]:
+    """The Real ports the shim serves from its value buffer (``docs/native_hosts.md``, "The
+    value buffer"): ``(value reference, is an input)`` of every Real variable with causality
+    input or output, sorted by value reference; slot ``i`` of the buffer holds the ``i``-th.
+    The Python slave (:func:`mrm_cosim.fmi.slave.attach_buffer`) checks the same list before it
+    accepts the buffer."""
+    from xml.etree import ElementTree as ET
+
+    out = []
+    for sv in ET.fromstring(model_description).iter("ScalarVariable"):
+        causality = sv.get("causality", "local")
+        vr = int(sv.get("valueReference", "-1"))
+        if (causality in ("input", "output") and any(c.tag == "Real" for c in sv)
+                and 0 <= vr < _MAX_TABLE_VR):
+            out.append((vr, causality == "input"))
+    return sorted(out)
+
+
+def _c_buffer(layout: list[tuple[int, bool]]) -> str:
+    """The buffer's tables: its size, the value reference and direction of each slot, and the
+    slot of each Real value reference (``BUF_SLOT[vr] - 1``; 0: not in the buffer)."""
+    n = len(layout)
+    if not n:
+        return ("#define N_BUF 0u\n#define N_BUF_SLOT 0u\n"
+                "static const fmi2ValueReference *const BUF_VRS = NULL;\n"
+                "static const unsigned char *const BUF_INPUT = NULL;\n"
+                "static const unsigned int *const BUF_SLOT = NULL;")
+    top = layout[-1][0] + 1
+    vrs = ", ".join(str(vr) for vr, _ in layout)
+    ins = ", ".join("1" if is_in else "0" for _, is_in in layout)
+    slots = ", ".join(f"[{vr}] = {i + 1}" for i, (vr, _) in enumerate(layout))
+    return (f"#define N_BUF {n}u\n#define N_BUF_SLOT {top}u\n"
+            f"static const fmi2ValueReference BUF_VRS[{n}] = {{{vrs}}};\n"
+            f"static const unsigned char BUF_INPUT[{n}] = {{{ins}}};\n"
+            f"static const unsigned int BUF_SLOT[{top}] = {{{slots}}};")
+
+
 def generate(real_library: str, libpython_path: str, python_executable: str,
              header_dir: Path | None = None, model_description: bytes | str | None = None) -> str:
     """The C source of the shim of one FMU (``model_description``: the FMU's
@@ -248,6 +285,7 @@ def generate(real_library: str, libpython_path: str, python_executable: str,
         "@FORWARDERS@": "\n".join(f.definition() for f in funcs if f.name not in _HANDWRITTEN),
         "@SET_RULES@": _c_tables(set_rules(model_description) if model_description else {},
                                  c_msg),
+        "@BUFFER@": _c_buffer(buffer_layout(model_description) if model_description else []),
         "@REAL_LIBRARY@": c_str(real_library),
         "@LIBPYTHON@": c_str(libpython_path),
         "@PYTHON_EXECUTABLE@": c_str(python_executable),
