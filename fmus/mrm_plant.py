@@ -38,6 +38,9 @@ class MRMPlant(MrmSlave):
         declare(self, ports, getters)
         slot = {name: i for i, name in enumerate(names)}
         self._out_index = {vr: slot[v.name] for vr, v in self.vars.items() if v.name in slot}
+        buf = self._mrm_buf
+        # the shim's buffer slots of the outputs, in the order of self._out (write_buffer)
+        self._buf_out = None if buf is None else np.array([buf.slot[n] for n in names])
 
     def start(self):
         values = {n: getattr(self, n) for n in self._params}
@@ -56,6 +59,10 @@ class MRMPlant(MrmSlave):
             return [o[idx[vr]] for vr in vrs]
         except KeyError:
             return MrmSlave.read_real(self, vrs)
+
+    def write_buffer(self, buf):
+        # every output in one numpy copy instead of one getter call each (30 at 6 joints)
+        buf.array[self._buf_out] = self._out
 
     def step(self, current_time, step_size):
         return self._core.advance(self.tau_cmd_1, self.tau_cmd_2, current_time, step_size)

@@ -28,14 +28,16 @@ def run_isolated(script: str, *args: str) -> dict:
 # ["set", {name: value}] (one call per variable), ["set_many", {name: value}] (Reals, one
 # fmi2SetReal), ["get", [names]], ["step", t, h], ["terminated"], ["terminate"],
 # ["reset"], ["free"], ["free_raw"] (fmi2FreeInstance without unloading the library),
-# ["gc"] (a garbage collection in the host).
+# ["gc"] (a garbage collection in the host), ["last_time"] (fmi2GetRealStatus of
+# fmi2LastSuccessfulTime), ["buffered"] (the instances whose slave serves the shim's value
+# buffer: the slave runs in this interpreter).
 SEQUENCE_SCRIPT = """
 import gc, json, sys
 import fmpy
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE,
                        fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
-                       fmi2Terminated, free)
+                       fmi2LastSuccessfulTime, fmi2Terminated, free)
 path, calls = sys.argv[1], json.loads(sys.argv[2])
 md = fmpy.read_model_description(path)
 var = {v.name: v for v in md.modelVariables}
@@ -83,6 +85,12 @@ def run(c):
         return s.fmi2FreeInstance(s.component)
     if op == "gc":
         return gc.collect() and None
+    if op == "last_time":
+        return s.getRealStatus(fmi2LastSuccessfulTime)
+    if op == "buffered":
+        gc.collect()  # a slave replaced by fmi2Reset may be in a reference cycle
+        return [sum(getattr(o, "_mrm_buf", None) is not None for o in gc.get_objects()
+                    if type(o).__name__ == md.coSimulation.modelIdentifier)]
     raise ValueError(op)
 for c in calls:
     print("call", c, file=sys.stderr, flush=True)

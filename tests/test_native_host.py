@@ -341,3 +341,51 @@ def test_native_host_fmu_state_is_refused_and_cancel_step_logs_its_category(faul
     assert logs[:6] == [f"log [3] logStatusError: {n} is not supported: this FMU declares "
                         "canGetAndSetFMUstate and canSerializeFMUstate false" for n in names]
     assert logs[6:] == ["log [3] logStatusError: FMI function not supported: fmi2CancelStep"]
+
+
+# The shim's value buffer (docs/native_hosts.md, "The value buffer"): a host must see the same
+# values, statuses and log lines whether fmi2GetReal/fmi2SetReal/fmi2DoStep are answered by the
+# shim or go through pythonfmu (MRM_COSIM_SHIM_BUFFER=0): start values right after
+# instantiation, a mixed fmi2SetReal of a parameter and inputs before initialization, steps, a
+# failed step (a NaN input: the error state), fmi2LastSuccessfulTime, and fmi2Reset (a new slave,
+# which accepts the buffer again with its start values).
+_BUFFER_CASES = {
+    "RarkfEstimator": (["theta_meas", "q_meas", "current", "tau_hat", "tau_meas", "robust_mode"],
+                       {"theta_meas": 0.5}, {"q_meas": 0.004, "gamma": 80.0, "current": 0.1},
+                       {"theta_meas": 0.52, "q_meas": 0.0051}, "current"),
+    "MRMPlant": (["tau_cmd_1", "tau_cmd_2", "q_1", "q_dot_2", "theta_meas_1", "current_2",
+                  "tau_f_1"],
+                 {"tau_cmd_2": 0.05}, {"q0_1": 0.3, "tau_cmd_1": 0.1, "theta0_1": 30.0},
+                 {"tau_cmd_1": 0.2, "tau_cmd_2": -0.1}, "tau_cmd_1"),
+}
+
+
+@pytest.mark.parametrize("ident", sorted(_BUFFER_CASES))
+def test_value_buffer_changes_nothing_a_host_sees(ident, fmu_dir, monkeypatch):
+    from fmu_helpers import run_sequence
+
+    names, first, mixed, later, nan_input = _BUFFER_CASES[ident]
+    calls = [["instantiate"], ["buffered"], ["get", names], ["set", first], ["set_many", mixed],
+             ["get", names], ["setup"], ["enter"], ["exit"], ["get", names],
+             ["step", 0.0, 1e-3], ["get", names], ["set_many", later], ["step", 1e-3, 1e-3],
+             ["get", names], ["last_time"], ["set", {nan_input: float("nan")}],
+             ["step", 2e-3, 1e-3], ["get", names], ["terminated"], ["last_time"], ["reset"],
+             ["buffered"], ["get", names], ["setup"], ["enter"], ["exit"], ["step", 0.0, 1e-3],
+             ["get", names], ["last_time"], ["terminate"], ["free"]]
+    fmu = str(fmu_dir / f"{ident}.fmu")
+    monkeypatch.setenv("MRM_COSIM_SHIM_BUFFER", "1")
+    served = run_sequence(fmu, calls)
+    monkeypatch.setenv("MRM_COSIM_SHIM_BUFFER", "0")
+    forwarded = run_sequence(fmu, calls)
+    for got in (served, forwarded):
+        assert got["returncode"] == 0 and len(got["calls"]) == len(calls), got
+    by = {k: [c["value"] for c in got["calls"] if c["call"] == "buffered"]
+          for k, got in (("served", served), ("forwarded", forwarded))}
+    assert by == {"served": [[1], [1]], "forwarded": [[0], [0]]}, by
+    assert ([c for c in served["calls"] if c["call"] != "buffered"]
+            == [c for c in forwarded["calls"] if c["call"] != "buffered"])
+    assert served["logs"] == forwarded["logs"]
+    # the case is not vacuous: the NaN step failed into the error state and reset left it
+    st = {i: c["status"] for i, c in enumerate(served["calls"])}
+    assert st[17] == 3 and served["calls"][19]["value"] is True and st[27] == 0, served
+    assert served["calls"][15]["value"] == pytest.approx(2e-3, abs=1e-15)

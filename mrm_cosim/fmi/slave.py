@@ -92,47 +92,70 @@ class _Offer(ctypes.Structure):
     _fields_ = [("version", ctypes.c_uint32), ("n", ctypes.c_uint32),
                 ("vrs", ctypes.POINTER(ctypes.c_uint32)),
                 ("is_input", ctypes.POINTER(ctypes.c_ubyte)),
-                ("values", ctypes.POINTER(ctypes.c_double)), ("served", ctypes.c_int32)]
+                ("values", ctypes.POINTER(ctypes.c_double)), ("served", ctypes.c_int32),
+                ("step_func", ctypes.c_void_p), ("step_self", ctypes.c_void_p)]
 
 
 #: the layout of :class:`_Offer` this module reads (``OFFER_VERSION`` in ``shim.c.in``)
 OFFER_VERSION = 1
+#: set to 0, the slaves decline the shim's value buffer (every call goes through pythonfmu, as
+#: before the buffer; for comparing the two paths)
+ENV_BUFFER = "MRM_COSIM_SHIM_BUFFER"
 
 
 class ValueBuffer:
     """The shim's buffer of one instance's Real inputs and outputs, seen from the slave.
 
-    ``values`` is the C array itself (ctypes), ``array`` the same memory as numpy. The slave's
-    port attributes stay what its code reads and writes; :meth:`pull` copies the inputs the
-    host has set into them, :meth:`push` the outputs into the buffer. The slave is passed in,
-    not kept: the shim frees the buffer after the slave, which must not outlive it in a cycle.
+    ``values`` is the C array as a memoryview of doubles (its fastest element access from
+    Python), ``array`` the same memory as numpy. The slave's port attributes stay what its code
+    reads and writes; :meth:`pull` copies the inputs the host has set into them, :meth:`push`
+    the outputs into the buffer. The slave is passed in, not kept: the shim frees the buffer
+    after the slave, which must not outlive it in a cycle.
     """
 
-    __slots__ = ("values", "array", "inputs", "outputs", "slot")
+    __slots__ = ("values", "array", "inputs", "outputs", "slot", "_plain", "_attrs")
 
     def __init__(self, values: ctypes.Array, layout: list[tuple[int, bool]],
-                 io: Mapping[int, tuple[bool, Callable[[Any], float], str]]) -> None:
+                 io: Mapping[int, tuple[bool, Callable[[Any], float], str]],
+                 owner: type) -> None:
         import numpy as np
 
-        self.values = values
+        self.values = memoryview(values).cast("B").cast("d")
         self.array = np.frombuffer(values, dtype=np.float64)
         #: (attribute, slot) of each input; (slot, reader) of each output
         self.inputs = [(io[vr][2], i) for i, (vr, is_in) in enumerate(layout) if is_in]
         self.outputs = [(i, io[vr][1]) for i, (vr, is_in) in enumerate(layout) if not is_in]
         #: name -> slot
         self.slot = {io[vr][2]: i for i, (vr, _) in enumerate(layout)}
+        # the inputs are plain instance attributes (no descriptor of the class in the way of
+        # the instance's __dict__, written directly: 0.65 -> 0.43 us for 3 inputs)
+        self._plain = not any(hasattr(owner, n) for n, _ in self.inputs)
+        # (slot, attribute) of each output, if every output is an attribute
+        outs = [(i, io[vr][2], io[vr][1]) for i, (vr, is_in) in enumerate(layout) if not is_in]
+        self._attrs = ([(i, n) for i, n, _ in outs]
+                       if all(isinstance(read, attrgetter) for _, _, read in outs) else None)
 
     def pull(self, slave: Any) -> None:
         """The inputs' values in the buffer onto ``slave``'s attributes."""
         v = self.values
-        for name, i in self.inputs:
-            setattr(slave, name, v[i])
+        if self._plain:
+            d = slave.__dict__
+            for name, i in self.inputs:
+                d[name] = v[i]
+        else:
+            for name, i in self.inputs:
+                setattr(slave, name, v[i])
 
     def push(self, slave: Any) -> None:
         """``slave``'s output values into the buffer."""
         v = self.values
-        for i, read in self.outputs:
-            v[i] = read(slave)
+        attrs = self._attrs
+        if attrs is not None:
+            for i, name in attrs:
+                v[i] = getattr(slave, name)
+        else:
+            for i, read in self.outputs:
+                v[i] = read(slave)
 
 
 def attach_buffer(slave: Fmi2Slave, io: Mapping[int, tuple[bool, Callable[[Any], float], str]]
@@ -144,17 +167,19 @@ def attach_buffer(slave: Fmi2Slave, io: Mapping[int, tuple[bool, Callable[[Any],
     those are exactly this slave's Real ports ``io`` (value reference -> (is an input, reader of
     the value, attribute name)). The slave's current values (start values) are written into it
     and the shim told that it may answer ``fmi2GetReal`` and ``fmi2SetReal`` of these variables
-    from it from now on.
+    from it from now on, and call :meth:`MrmSlave._mrm_direct_step` for ``fmi2DoStep``.
 
     Returns
     -------
     ValueBuffer or None
         None when there is nothing to accept: no shim (an FMU built without a C compiler, FMI
-        3, the slave used from Python directly), another layout, or no Real ports; the slave
-        then works through pythonfmu's calls only.
+        3, the slave used from Python directly), another layout, no Real ports, or
+        ``MRM_COSIM_SHIM_BUFFER=0`` in the environment; the slave then works through
+        pythonfmu's calls only.
     """
     res = getattr(slave, "resources", None)
-    if not res or not io or not sys.platform.startswith("linux"):
+    if (not res or not io or not sys.platform.startswith("linux")
+            or os.environ.get(ENV_BUFFER, "1").strip() == "0"):
         return None
     lib_path = Path(res).parent / "binaries" / "linux64" / f"{type(slave).__name__}.so"
     try:  # the shim the host has loaded (RTLD_NOLOAD: never load a second copy)
@@ -173,10 +198,13 @@ def attach_buffer(slave: Fmi2Slave, io: Mapping[int, tuple[bool, Callable[[Any],
     if layout != sorted((vr, is_in) for vr, (is_in, _, _) in io.items()):
         return None
     values = (ctypes.c_double * o.n).from_address(ctypes.addressof(o.values.contents))
-    buf = ValueBuffer(values, layout, io)
+    buf = ValueBuffer(values, layout, io, type(slave))
     for name, i in buf.inputs:
         values[i] = getattr(slave, name)
     buf.push(slave)
+    step = getattr(type(slave), "_mrm_direct_step", None)
+    if step is not None:  # borrowed: the class holds the function, pythonfmu the slave
+        o.step_func, o.step_self = id(step), id(slave)
     o.served = 1
     return buf
 
@@ -445,6 +473,14 @@ class MrmSlave(FaultHandling, Fmi2Slave, metaclass=_DefinedOnce):
     @abstractmethod
     def step(self, current_time: float, step_size: float) -> str | None:
         """Advance the core by one communication step; an error message or None."""
+
+    def _mrm_direct_step(self, current_time: float, step_size: float) -> int:
+        """``fmi2DoStep`` as the native shim calls it when it serves the value buffer
+        (``shim.c.in``, ``direct_step``): 0 stepped, 1 stepped with log messages queued (the
+        shim has pythonfmu pass them on), 2 failed (:meth:`do_step` returned False)."""
+        if self.do_step(current_time, step_size):
+            return 1 if self.log_queue else 0
+        return 2
 
     def set_real(self, vrs, values):
         # the hot path (several calls per step): _set's checks inlined, one frame fewer

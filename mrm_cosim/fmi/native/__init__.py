@@ -50,7 +50,7 @@ _HANDWRITTEN = {"fmi2GetTypesPlatform", "fmi2GetVersion", "fmi2Instantiate", "fm
                 "fmi2SetDebugLogging", "fmi2EnterInitializationMode",
                 "fmi2ExitInitializationMode", "fmi2Terminate", "fmi2Reset", "fmi2DoStep",
                 "fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean", "fmi2SetString",
-                "fmi2GetReal", "fmi2GetBooleanStatus"}
+                "fmi2GetReal", "fmi2GetBooleanStatus", "fmi2GetRealStatus"}
 
 #: the FMU-state functions: refused with fmi2Error (the FMUs declare canGetAndSetFMUstate and
 #: canSerializeFMUstate false; pythonfmu's binary returns fmi2OK from them and restores nothing)
