@@ -7,7 +7,9 @@ For each arm (default ``example_3joint.toml`` and ``example_6joint.toml``) it bu
 (``mrm-cosim build --arm``), writes the scenario (:func:`mrm_cosim.cosim.generate.write_scenario`)
 in both stepping orders, runs it with the project's master and prints, per joint, the largest
 ``|q_i - q_d_i|`` after 2 s and the largest command as a fraction of ``tau_max``, and the
-real-time factor of the whole loop (every FMU instance: 2 N + 2). Then the scenario generated
+real-time factor of the whole loop (every FMU instance: 2 N + 2), in wall time and in the
+loop's thread CPU time (what it would reach with a core of its own: on a machine shared with
+other work the wall time counts the waits for a core). Then the scenario generated
 from ``reference_2dof.toml`` (Jacobi, as the paper's) and ``scenarios/paper_2dof.toml`` run
 the same time and the largest difference of their recorded columns is printed (equal results
 expected: the N-joint plant equals the 2-DOF one to 1e-12). Targets (issue 13): tracking
@@ -46,7 +48,8 @@ def run_arm(arm_file: Path, seconds: float, work: Path) -> None:
     for alg in ("gauss-seidel", "jacobi"):
         p = write_scenario(arm_file, work / f"{arm_file.stem}_{alg}.toml", fmu_dir=fmus,
                            stop_time=seconds, algorithm=alg)
-        res = Master(load_scenario(p)).run()
+        sc = load_scenario(p)
+        res = Master(sc).run()
         c, t = res.columns, res.time
         after = t >= SETTLE
         worst = 0.0
@@ -63,7 +66,10 @@ def run_arm(arm_file: Path, seconds: float, work: Path) -> None:
               f"tau_max): {', '.join(cells)}")
         print(f"  {'':12s} tracking target {TRACK_TARGET:g} rad: {'met' if met else 'MISSED'}; "
               f"{res.rtf:.2f}x real time ({res.wall_time:.2f} s wall for {seconds:g} s)"
-              f"{speed}" + (f"; stopped: {res.stopped}" if res.stopped else ""))
+              f"{speed}; in thread CPU time {res.rtf_cpu:.2f}x "
+              f"({1e6 * res.cpu_time * sc.step / res.sim_time:.0f} us per "
+              f"{1e3 * sc.step:g} ms step)"
+              + (f"; stopped: {res.stopped}" if res.stopped else ""))
 
 
 def paper_equality(seconds: float, work: Path) -> None:

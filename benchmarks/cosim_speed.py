@@ -3,7 +3,9 @@
 Prints wall time and real-time factor (simulated s per wall s) of:
 
 * our master (fmpy FMU2Slave, compiled stepping engine), Jacobi and Gauss-Seidel, recording as
-  the scenario says, and Jacobi with the python (ctypes) engine;
+  the scenario says, and Jacobi with the python (ctypes) engine; both algorithms again with the
+  FMUs' value buffer declined (``MRM_COSIM_SHIM_BUFFER=0``, every FMI call through pythonfmu), in
+  the same rounds (a paired comparison);
 * libcosim (libcosimpy) on the exported SSP, one ``simulate_until`` (nothing recorded);
 * ecos (ecospy) on the same SSP, one ``step(n)``, if installed;
 * the monolithic runner (``mrm_cosim.monolithic.run_closed_loop``, no FMI), if available;
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -49,8 +52,9 @@ print(json.dumps({"wall": time.perf_counter() - t, "sim": float(sys.argv[1])}), 
 """
 
 
-def _run(args: list[str]) -> dict | None:
-    r = subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=3600)
+def _run(args: list[str], env: dict[str, str] | None = None) -> dict | None:
+    r = subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=3600,
+                       env=None if env is None else {**os.environ, **env})
     lines = [x for x in r.stdout.splitlines() if x.startswith("{")]
     if r.returncode != 0 or not lines:
         print(f"  failed: {(r.stderr or r.stdout).strip().splitlines()[-1:]}")
@@ -83,6 +87,13 @@ def main() -> int:
         ]
         jobs.append(("master jacobi, python", ["-c", MASTER, str(SCENARIO), fmu_dir, "jacobi",
                                                str(stop), "python"]))
+        # the same FMUs with the native shim's value buffer declined: every fmi2GetReal,
+        # fmi2SetReal and fmi2DoStep through pythonfmu (docs/native_hosts.md, "The value buffer")
+        nobuf = {"MRM_COSIM_SHIM_BUFFER": "0"}
+        jobs += [(f"master {alg}, no buffer", ["-c", MASTER, str(SCENARIO), fmu_dir, alg,
+                                               str(stop), "compiled"])
+                 for alg in ("jacobi", "gauss-seidel")]
+        envs = {f"master {alg}, no buffer": nobuf for alg in ("jacobi", "gauss-seidel")}
         jobs.append(("libcosim (SSP)", ["-m", "mrm_cosim.cosim.hosts", "libcosim", str(ssp),
                                         "--no-record", "--stop-time", str(stop)]))
         try:
@@ -99,7 +110,7 @@ def main() -> int:
         for k in range(a.repeat):
             for name, args in jobs:
                 print(f"round {k + 1}/{a.repeat}: {name} ...", flush=True)
-                r = _run(args)
+                r = _run(args, envs.get(name))
                 if r is not None and (best[name] is None or r["wall"] < best[name]["wall"]):
                     best[name] = r
         rows = list(best.items())

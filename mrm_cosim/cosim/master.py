@@ -60,6 +60,9 @@ class Results:
     wall_time: float = 0.0
     algorithm: str = "jacobi"
     order: list[str] = field(default_factory=list)
+    #: thread CPU time of the stepping loop (s): on a machine shared with other work the wall
+    #: time also counts the time the process waited for a core
+    cpu_time: float = 0.0
 
     @property
     def sim_time(self) -> float:
@@ -69,6 +72,12 @@ class Results:
     def rtf(self) -> float:
         """Real-time factor of the stepping loop (simulated seconds per wall second)."""
         return self.sim_time / self.wall_time if self.wall_time > 0 else math.inf
+
+    @property
+    def rtf_cpu(self) -> float:
+        """Real-time factor in thread CPU time (:attr:`cpu_time`): what the loop would reach
+        with a core of its own."""
+        return self.sim_time / self.cpu_time if self.cpu_time > 0 else math.inf
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.time if name == "time" else self.columns[name]
@@ -534,7 +543,7 @@ class Master:
         stopped: str | None = None
         interrupted = False
         row = 0
-        wall0 = _time.perf_counter()
+        wall0, cpu0 = _time.perf_counter(), _time.thread_time()
         # Ctrl-C sets a flag that the loop checks between steps: a KeyboardInterrupt raised
         # inside a pythonfmu FMU (it runs in this interpreter) would turn into an FMU error
         import signal
@@ -552,7 +561,7 @@ class Master:
             data[0] = [vals[s] for s in rec_slots]
             row = 1
             self._prepare(insts, vals, rec_slots, data, h, t0, re)
-            wall0 = _time.perf_counter()
+            wall0, cpu0 = _time.perf_counter(), _time.thread_time()
             row = self._loop(insts, vals, rec_slots, data, n, h, t0, re, progress)
         except CosimError as exc:
             stopped = str(exc)
@@ -563,6 +572,7 @@ class Master:
             if old_handler is not None:
                 signal.signal(signal.SIGINT, old_handler)
             wall = _time.perf_counter() - wall0
+            cpu = _time.thread_time() - cpu0
             if stopped is not None:
                 row = self._rows_done
             self._teardown(insts)
@@ -573,7 +583,8 @@ class Master:
         for d in tmpdirs:
             if not self.left_unfreed:
                 d.cleanup()
-        return Results(t, cols, stopped, interrupted, wall, self.algorithm, list(self.order_used))
+        return Results(t, cols, stopped, interrupted, wall, self.algorithm, list(self.order_used),
+                       cpu)
 
     _rows_done = 0
 
