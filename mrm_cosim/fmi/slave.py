@@ -183,12 +183,22 @@ def attach_buffer(slave: Fmi2Slave, io: Mapping[int, tuple[bool, Callable[[Any],
         return None
     lib_path = Path(res).parent / "binaries" / "linux64" / f"{type(slave).__name__}.so"
     try:  # the shim the host has loaded (RTLD_NOLOAD: never load a second copy)
-        offer = ctypes.CDLL(str(lib_path), mode=os.RTLD_NOLOAD | os.RTLD_LAZY).mrm_shim_offer
-    except (OSError, AttributeError):  # not loaded from there, or pythonfmu's own binary
+        lib = ctypes.CDLL(str(lib_path), mode=os.RTLD_NOLOAD | os.RTLD_LAZY)
+    except OSError:  # not loaded from there
         return None
-    offer.restype = ctypes.POINTER(_Offer)
-    offer.argtypes = []
-    p = offer()
+    try:
+        offer = lib.mrm_shim_offer
+        offer.restype = ctypes.POINTER(_Offer)
+        offer.argtypes = []
+        p = offer()
+    except AttributeError:  # pythonfmu's own binary (an FMU without the shim)
+        p = None
+    finally:
+        # give back the reference RTLD_NOLOAD took: the host alone decides when the library
+        # goes (a host that unloads the FMU, as fmpy's simulate_fmu does, still can)
+        import _ctypes
+
+        _ctypes.dlclose(lib._handle)  # noqa: SLF001
     if not p:
         return None
     o = p.contents
