@@ -26,7 +26,8 @@ def run_isolated(script: str, *args: str) -> dict:
 # JSON, each call's fmi2Status and return value and every log line, the raw message text (so
 # that a test sees a line break). Calls: ["instantiate"], ["setup"], ["enter"], ["exit"],
 # ["set", {name: value}] (one call per variable), ["set_many", {name: value}] (Reals, one
-# fmi2SetReal), ["get", [names]], ["step", t, h], ["terminated"], ["terminate"],
+# fmi2SetReal), ["get", [names]] (one call per variable), ["get_many", [names]] (Reals, one
+# fmi2GetReal), ["step", t, h], ["terminated"], ["terminate"],
 # ["reset"], ["free"], ["free_raw"] (fmi2FreeInstance without unloading the library),
 # ["gc"] (a garbage collection in the host), ["last_time"] (fmi2GetRealStatus of
 # fmi2LastSuccessfulTime), ["buffered"] (the instances whose slave serves the shim's value
@@ -85,6 +86,8 @@ def run(c):
         return s.fmi2FreeInstance(s.component)
     if op == "gc":
         return gc.collect() and None
+    if op == "get_many":
+        return list(s.getReal([var[n].valueReference for n in c[1]]))
     if op == "last_time":
         return s.getRealStatus(fmi2LastSuccessfulTime)
     if op == "buffered":

@@ -365,10 +365,12 @@ def test_value_buffer_changes_nothing_a_host_sees(ident, fmu_dir, monkeypatch):
     from fmu_helpers import run_sequence
 
     names, first, mixed, later, nan_input = _BUFFER_CASES[ident]
+    reals = [n for n in names if n != "robust_mode"] + list(mixed)  # ports and parameters
     calls = [["instantiate"], ["buffered"], ["get", names], ["set", first], ["set_many", mixed],
              ["get", names], ["setup"], ["enter"], ["exit"], ["get", names],
              ["step", 0.0, 1e-3], ["get", names], ["set_many", later], ["step", 1e-3, 1e-3],
-             ["get", names], ["last_time"], ["set", {nan_input: float("nan")}],
+             ["get", names], ["get_many", reals], ["last_time"],
+             ["set", {nan_input: float("nan")}],
              ["step", 2e-3, 1e-3], ["get", names], ["terminated"], ["last_time"], ["reset"],
              ["buffered"], ["get", names], ["setup"], ["enter"], ["exit"], ["step", 0.0, 1e-3],
              ["get", names], ["last_time"], ["terminate"], ["free"]]
@@ -387,5 +389,12 @@ def test_value_buffer_changes_nothing_a_host_sees(ident, fmu_dir, monkeypatch):
     assert served["logs"] == forwarded["logs"]
     # the case is not vacuous: the NaN step failed into the error state and reset left it
     st = {i: c["status"] for i, c in enumerate(served["calls"])}
-    assert st[17] == 3 and served["calls"][19]["value"] is True and st[27] == 0, served
-    assert served["calls"][15]["value"] == pytest.approx(2e-3, abs=1e-15)
+    assert st[18] == 3 and served["calls"][20]["value"] is True and st[28] == 0, served
+    assert served["calls"][16]["value"] == pytest.approx(2e-3, abs=1e-15)
+    # the mixed getter (ports from the buffer, parameters through pythonfmu) reads what the
+    # one-variable getters read
+    one = dict(zip(names, served["calls"][14]["value"], strict=True))
+    many = dict(zip(reals, served["calls"][15]["value"], strict=True))
+    assert {k: many[k] for k in one if k in many} == {k: v for k, v in one.items() if k in many}
+    assert {k: many[k] for k in mixed if k not in later} == {
+        k: v for k, v in mixed.items() if k not in later}

@@ -109,8 +109,9 @@ class ValueBuffer:
     ``values`` is the C array as a memoryview of doubles (its fastest element access from
     Python), ``array`` the same memory as numpy. The slave's port attributes stay what its code
     reads and writes; :meth:`pull` copies the inputs the host has set into them, :meth:`push`
-    the outputs into the buffer. The slave is passed in, not kept: the shim frees the buffer
-    after the slave, which must not outlive it in a cycle.
+    the outputs into the buffer. The slave is passed in, not kept here. The memory is the
+    shim's: it is freed at ``fmi2FreeInstance``, after pythonfmu has released the slave (a
+    slave left in a reference cycle until the next garbage collection never touches it again).
     """
 
     __slots__ = ("values", "array", "inputs", "outputs", "slot", "_plain", "_attrs")
