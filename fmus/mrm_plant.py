@@ -11,7 +11,7 @@ point are the encoders of the state there, the current measured during the last 
 the true signals. Errors: ``mrm_cosim.fmi.slave`` and ``docs/fmu_errors.md``.
 """
 
-import numpy as np
+from operator import attrgetter
 
 from mrm_cosim.fmi.slave import MrmSlave, declare
 from mrm_cosim.plant.arm_stepper import ArmStepper, arm_in_resources
@@ -30,7 +30,9 @@ class MRMPlant(MrmSlave):
             ports, names = PlantStepper.ports(), OUTPUT_NAMES
         else:
             ports, names = ArmStepper.ports(self._arm), ArmStepper.output_names(self._arm.n)
-            self._inputs = [p.name for p in ports if p.causality == "input"]
+            # one C call reads every input (a tuple; one value for one joint, which the
+            # command array broadcasts)
+            self._inputs = attrgetter(*[p.name for p in ports if p.causality == "input"])
             self.step = self._step_arm
         self._out = [0.0] * len(names)
         getters = {name: (lambda i=i: float(self._out[i])) for i, name in enumerate(names)}
@@ -61,5 +63,5 @@ class MRMPlant(MrmSlave):
         return self._core.advance(self.tau_cmd_1, self.tau_cmd_2, current_time, step_size)
 
     def _step_arm(self, current_time, step_size):
-        cmd = np.array([getattr(self, n) for n in self._inputs])
-        return self._core.advance(cmd, current_time, step_size)
+        self._core.cmd[:] = self._inputs(self)
+        return self._core.step(current_time, step_size)

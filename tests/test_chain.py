@@ -306,3 +306,44 @@ def test_friction_floor_is_taken_only_from_the_joints_near_zero_speed():
         counts.append(chain.step_ws(0.0, x, np.zeros(2), p, h, d2.N_SUB, d2.N_COARSE, hint,
                                     ws))
     assert counts == floors
+
+
+def test_stick_floor_follows_the_friction_slope_at_the_joints_speed():
+    """A sticking joint's floor is its friction pole at its present speed: the zero-speed floor
+    at zero speed, less as the speed leaves the steep part of ``tanh`` (the slope falls as
+    ``sech^2``), and never below what the Stribeck level's own slope needs."""
+    h = 1e-3
+    arm = _arm([BIG, WRIST])
+    p = chain.pack(arm)
+    at_zero = chain.joint_friction_substeps(p, 1, h, d2.LAMBDA_DT_STICK)
+    assert chain.joint_stick_substeps(p, 1, h, 0.0) == at_zero > d2.N_SUB // 2
+    counts = [chain.joint_stick_substeps(p, 1, h, a) for a in (0.0, 0.5, 1.0, 2.0, 4.0, 8.0)]
+    assert counts == sorted(counts, reverse=True) and counts[-1] < at_zero / 10
+    jt = arm.joints[1]
+    lam = ((jt.f_c + jt.f_s) / jt.eps_w / math.cosh(1.0) ** 2 + jt.b / jt.gamma) / (
+        jt.gamma * jt.I_m)
+    assert counts[2] == math.ceil(h * lam / d2.LAMBDA_DT_STICK - 1e-3)
+    # a sharp Stribeck excess (strib_v of 5 eps_w) keeps the floor up away from zero speed
+    sharp = chain.pack(arm.with_joint(1, strib_f=0.002, strib_v=5 * jt.eps_w))
+    assert chain.joint_stick_substeps(sharp, 1, h, 8.0) > 2 * counts[-1]
+
+
+def test_a_sample_takes_the_stick_floor_of_the_joints_speed():
+    """In ``step_ws`` a wrist motor at 0.5 ``eps_w``, driven away from zero speed (so that it
+    does not reverse), raises the count to its stick floor; one at 9 ``eps_w`` (still within
+    the stick band of 10 ``eps_w``) does not."""
+    h = 1e-3
+    arm = _arm([BIG, WRIST])
+    p = chain.pack(arm)
+    jt = arm.joints[1]
+    counts = []
+    for a in (0.5, 9.0):
+        x = chain.initial_state(2)
+        x[6] = 500.0  # joint 1's motor far from zero speed
+        x[7] = a * jt.eps_w * jt.gamma
+        hint, ws = np.zeros(8), chain.work_space(2)
+        tm = np.array([0.0, 0.5 * jt.tau_max])  # far above the friction level
+        counts.append(chain.step_ws(0.0, x, tm, p, h, d2.N_SUB, d2.N_COARSE, hint, ws))
+    floor = chain.joint_stick_substeps(p, 1, h, max(0.5 - chain.STICK_MARGIN, 0.0))
+    assert counts[0] == floor > d2.N_SUB // 2
+    assert counts[1] < floor

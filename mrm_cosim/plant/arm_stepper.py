@@ -46,7 +46,8 @@ from mrm_cosim.ports import (
 )
 
 _ARM_LEVEL = ("g", "h_s", "m_p", "seed")
-_NOISE_BLOCK = 4096
+#: noise rows drawn at a time (the current sensor's stream, as :func:`simulate_arm` draws it)
+NOISE_BLOCK = 4096
 # step_io returns the status codes of plant.stepper (OK, BAD_STEP, BAD_INPUT, DIVERGED, NEED_NOISE)
 
 
@@ -93,9 +94,36 @@ def _info(name: str, arm: Arm) -> tuple[str, str]:
 
 
 def layout(n: int) -> dict[str, int]:
-    """Offsets in the stepper's work array (one float64 array, few arguments per step)."""
+    """Offsets in the stepper's one float64 array, which holds everything a step touches, so
+    that the step is one compiled call with one array argument: numba's dispatcher checks
+    each array argument's type on every call, and with the six arrays of one step (state,
+    parameters, noise, command, work space) that was most of the call's cost (measured in
+    docs/integrator.md, "The plant FMU's speed"). ``x`` the state (5 N), ``hint`` the
+    compliance warm start (4 N), ``tau_f`` (N), ``out`` the outputs (8 N), ``t`` time, ``k``
+    the noise rows used, ``n_sub``, ``n_coarse``, ``rows`` the noise rows drawn, ``cmd`` the
+    held command (N), ``p`` :func:`mrm_cosim.plant.chain.pack` (``chain.n_params(n)``),
+    ``ws`` :func:`mrm_cosim.plant.chain.work_space` (row major), ``noise`` one block of N
+    standard normals per sample (``NOISE_BLOCK`` rows)."""
+    cmd, p, ws, noise, size = offsets(n)
     return {"x": 0, "hint": 5 * n, "tau_f": 9 * n, "out": 10 * n, "t": 18 * n,
-            "k": 18 * n + 1, "n_sub": 18 * n + 2, "n_coarse": 18 * n + 3, "size": 18 * n + 4}
+            "k": 18 * n + 1, "n_sub": 18 * n + 2, "n_coarse": 18 * n + 3, "rows": 18 * n + 4,
+            "cmd": cmd, "p": p, "ws": ws, "noise": noise, "size": size}
+
+
+@nb.njit(cache=True)
+def offsets(n: int) -> tuple[int, int, int, int, int]:
+    """Where :func:`layout`'s ``cmd``, ``p``, ``ws`` and ``noise`` start, and its size (for
+    compiled code, which cannot read a dict)."""
+    cmd = 18 * n + 5
+    p = cmd + n
+    ws = p + chain.n_params(n)
+    noise = ws + chain.WS_ROWS * chain.ws_cols(n)
+    return cmd, p, ws, noise, noise + NOISE_BLOCK * n
+
+
+def ws_cols(n: int) -> int:
+    """Columns of :func:`mrm_cosim.plant.chain.work_space`."""
+    return n * n + 6 * n
 
 
 @nb.njit(cache=True)
@@ -122,12 +150,14 @@ def _sensors_into(out: np.ndarray, x: np.ndarray, tau_f: np.ndarray, tau_cmd: np
 
 
 @nb.njit(cache=True)
-def step_io(w: np.ndarray, p: np.ndarray, noise: np.ndarray, tau_cmd: np.ndarray, h: float,
-            ws: np.ndarray) -> int:
+def step_io(a: np.ndarray, n: int, h: float) -> int:
     """One communication step of ``h`` seconds in one compiled call (``stepper.step_io`` for
-    N joints): checks, :func:`mrm_cosim.plant.chain.advance`, the sensors. ``noise`` holds
-    N standard normals per sample (a step's current uses its last sample's)."""
-    n = int(p[0])
+    N joints): checks, :func:`mrm_cosim.plant.chain.advance` with the command held, the
+    sensors. ``a`` is the stepper's array (:func:`layout` of ``n`` joints); a step's current
+    uses the noise of its last sample."""
+    c, po, wo, no, _ = offsets(n)
+    p = a[po:wo]
+    tau_cmd = a[c:c + n]
     hs = p[P_H_S]
     r = h / hs
     if not 0.5 <= r < 1e9:  # also NaN
@@ -139,18 +169,20 @@ def step_io(w: np.ndarray, p: np.ndarray, noise: np.ndarray, tau_cmd: np.ndarray
         if not np.isfinite(tau_cmd[j]):
             return BAD_INPUT
     k_at = 18 * n + 1
-    k = int(w[k_at]) + m
-    if k > noise.shape[0]:
+    k = int(a[k_at]) + m
+    if k > int(a[18 * n + 4]):
         return NEED_NOISE
-    x = w[0:5 * n]
-    hint = w[5 * n:9 * n]
-    tau_f = w[9 * n:10 * n]
-    if not advance(w[18 * n], x, tau_cmd, p, m, int(w[18 * n + 2]), int(w[18 * n + 3]),
-                         hint, tau_f, ws):
+    ws = a[wo:no].reshape((chain.WS_ROWS, chain.ws_cols(n)))
+    x = a[0:5 * n]
+    hint = a[5 * n:9 * n]
+    tau_f = a[9 * n:10 * n]
+    if not advance(a[18 * n], x, tau_cmd, p, m, int(a[18 * n + 2]), int(a[18 * n + 3]),
+                   hint, tau_f, ws):
         return DIVERGED
-    w[k_at] = k
-    w[18 * n] += m * hs
-    _sensors_into(w[10 * n:18 * n], x, tau_f, tau_cmd, noise[k - 1], p)
+    a[k_at] = k
+    a[18 * n] += m * hs
+    noise = a[no + (k - 1) * n:no + k * n]
+    _sensors_into(a[10 * n:18 * n], x, tau_f, tau_cmd, noise, p)
     return OK
 
 
@@ -171,28 +203,31 @@ class ArmStepper:
         if not 0 <= int(n_coarse) <= 10000:
             raise ParameterError(f"parameter n_coarse = {n_coarse} is outside its allowed range "
                                  "[0, 10000]")
-        self.p = chain.pack(arm)
-        lay = layout(n)
-        self.w = np.zeros(lay["size"])
-        self.x = self.w[0:5 * n]
-        self.hint = self.w[lay["hint"]:lay["tau_f"]]
-        self.tau_f = self.w[lay["tau_f"]:lay["out"]]
+        lay = self._lay = layout(n)
+        self.a = np.zeros(lay["size"])
+        self.p = self.a[lay["p"]:lay["ws"]]
+        self.p[:] = chain.pack(arm)
+        self.w = self.a[0:lay["cmd"]]
+        self.x = self.a[0:5 * n]
+        self.hint = self.a[lay["hint"]:lay["tau_f"]]
+        self.tau_f = self.a[lay["tau_f"]:lay["out"]]
         #: outputs in the order of :meth:`output_names`, rewritten in place by each step
-        self.out = self.w[lay["out"]:lay["t"]]
+        self.out = self.a[lay["out"]:lay["t"]]
+        #: the command (N floats) that :meth:`step` holds: write it, then step
+        self.cmd = self.a[lay["cmd"]:lay["p"]]
+        self._noise = self.a[lay["noise"]:lay["size"]].reshape((NOISE_BLOCK, n))
         self.x[:] = chain.initial_state(n, gamma=chain.gammas(arm)) if x0 is None else x0
-        self.w[lay["t"]] = float(t0)
-        self.w[lay["n_sub"]] = int(n_sub)
-        self.w[lay["n_coarse"]] = int(n_coarse)
-        self._ws = chain.work_space(n)
+        self.a[lay["t"]] = float(t0)
+        self.a[lay["n_sub"]] = int(n_sub)
+        self.a[lay["n_coarse"]] = int(n_coarse)
         self._hs = arm.h_s
         self.tau_f[:] = [chain.transmission(self.x, self.p, j, 0.0)[0] for j in range(n)]
         self.rng = np.random.default_rng(int(arm.seed))
-        self._noise = np.zeros((0, n))
         _sensors_into(self.out, self.x, self.tau_f, np.zeros(n), np.zeros(n), self.p)
 
     @property
     def t(self) -> float:
-        return float(self.w[layout(self.n)["t"]])
+        return float(self.a[self._lay["t"]])
 
     @staticmethod
     def output_names(n: int) -> list[str]:
@@ -235,27 +270,35 @@ class ArmStepper:
         return cls(a, x0, int(values.get("n_sub", N_SUB)),
                    n_coarse=int(values.get("n_coarse", N_COARSE)))
 
-    def advance(self, tau_cmd: np.ndarray, t: float, h: float) -> str | None:
+    def advance(self, tau_cmd, t: float, h: float) -> str | None:
         """Advance by ``h`` (a whole number of sample periods) with ``tau_cmd`` (N floats)
         held. Returns an error message, or None; on error the state stays at the last sane
         sample."""
-        cmd = np.asarray(tau_cmd, dtype=float)
-        rc = step_io(self.w, self.p, self._noise, cmd, h, self._ws)
+        self.cmd[:] = tau_cmd
+        return self.step(t, h)
+
+    def step(self, t: float, h: float) -> str | None:
+        """:meth:`advance` with the command already in :attr:`cmd` (the FMU's hot path)."""
+        rc = step_io(self.a, self.n, h)
         if rc == OK:
             return None
         if rc == NEED_NOISE:
-            k_at = layout(self.n)["k"]
+            k_at, rows_at = self._lay["k"], self._lay["rows"]
             m = round(h / self._hs)
-            while self.w[k_at] + m > len(self._noise):
-                self.w[k_at] -= len(self._noise)
-                self._noise = self.rng.standard_normal((_NOISE_BLOCK, self.n))
-            return self.advance(cmd, t, h)
-        return step_problem(rc, t, h, self._hs, tuple(cmd.tolist()))
+            while self.a[k_at] + m > self.a[rows_at]:
+                self.a[k_at] -= self.a[rows_at]
+                self._noise[:] = self.rng.standard_normal((NOISE_BLOCK, self.n))
+                self.a[rows_at] = NOISE_BLOCK
+            return self.step(t, h)
+        return step_problem(rc, t, h, self._hs, tuple(self.cmd.tolist()))
 
     def warm_up(self) -> None:
         """Compile the step kernel now (or load it from numba's cache) on a copy of the state."""
-        step_io(self.w.copy(), self.p, np.zeros((1, self.n)), np.zeros(self.n), self._hs,
-                chain.work_space(self.n))
+        a = self.a.copy()
+        a[self._lay["cmd"]:self._lay["p"]] = 0.0
+        a[self._lay["rows"]] = 1.0
+        a[self._lay["k"]] = 0.0
+        step_io(a, self.n, self._hs)
 
     def outputs(self) -> dict[str, float]:
         return dict(zip(self.output_names(self.n), self.out.tolist(), strict=True))

@@ -48,6 +48,7 @@ from mrm_cosim.plant.effects import (
     dahl_rate,
     dahl_substeps,
     dead_zone,
+    friction_level_slope,
     friction_peak,
     friction_total,
 )
@@ -79,12 +80,14 @@ C_kt_scale = _F["kt_scale"]
 C_m, C_l, C_lc, C_I, C_m_a = _F["m"], _F["l"], _F["lc"], _F["I"], _F["m_a"]
 
 
+@nb.njit(cache=True)
 def derived_offset(n: int) -> int:
     """Where the derived constants start in :func:`pack`'s vector: ``W`` (N x N, row major),
     ``G`` (N), the smallest link inertia of each joint (N)."""
     return HEAD + n * STRIDE
 
 
+@nb.njit(cache=True)
 def n_params(n: int) -> int:
     return derived_offset(n) + n * n + 2 * n
 
@@ -308,9 +311,19 @@ def rhs(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, dx: np.ndarra
         below += sc[qdd + j]
 
 
+#: rows of :func:`work_space`: k1..k4, the stage state and :func:`rhs`'s scratch
+WS_ROWS = 6
+
+
+@nb.njit(cache=True)
+def ws_cols(n: int) -> int:
+    """Columns of :func:`work_space` (what :func:`rhs` needs as scratch)."""
+    return n * n + 6 * n
+
+
 def work_space(n: int) -> np.ndarray:
     """Scratch of :func:`step_ws`: rows k1..k4, the stage state and :func:`rhs`'s scratch."""
-    return np.empty((6, n * n + 6 * n))
+    return np.empty((WS_ROWS, ws_cols(n)))
 
 
 @nb.njit(**HOT)
@@ -353,6 +366,36 @@ def joint_friction_substeps(p: np.ndarray, j: int, h: float, lambda_dt: float) -
     im = p[o + C_I_m] * p[o + C_motor_inertia_scale]
     lam = (abs(level) / p[o + C_eps_w] + visc) / (gamma * im)
     m = h * lam / lambda_dt - 1e-3  # as dynamics: the reference gives 10, not 11
+    if not m < 10000.0:
+        return 10000
+    return int(math.ceil(m))
+
+
+#: how much closer to zero (in units of the module's ``eps_w``) a sticking joint's speed is
+#: assumed to come within the sample than the ends of its extrapolation show, for the
+#: speed-aware stick floor (:func:`joint_stick_substeps`; docs/integrator.md)
+STICK_MARGIN = 2.0
+
+
+@nb.njit(**HOT)
+def joint_stick_substeps(p: np.ndarray, j: int, h: float, a: float) -> int:
+    """The stick floor of joint ``j`` (``lambda dt <= LAMBDA_DT_STICK``) for its friction pole
+    at a speed of at least ``a eps_w`` (``a >= 0``; ``w = theta_dot / gamma``): the slope of
+    ``level tanh(w / eps_w)`` there is ``level sech^2(a) / eps_w``, plus the level's own slope
+    (:func:`~mrm_cosim.plant.effects.friction_level_slope`) and the viscous part. At ``a = 0``
+    it is :func:`joint_friction_substeps`; at the stick threshold's ``10 eps_w`` the ``tanh``
+    term is 8e-9 of that and the floor is no longer the friction's."""
+    o = HEAD + j * STRIDE
+    gamma = p[o + C_gamma]
+    level, visc = friction_peak(p, o, o + C_EFFECTS, 1)
+    im = p[o + C_I_m] * p[o + C_motor_inertia_scale]
+    ch = math.cosh(min(a, 300.0))
+    # the larger of the two slopes, not their sum: at a = 0 the pole is then exactly
+    # joint_friction_substeps's (the level's slope is multiplied by tanh(a) = 0 there)
+    slope = max(abs(level) / (p[o + C_eps_w] * ch * ch),
+                friction_level_slope(p, o, o + C_EFFECTS, 1))
+    lam = (slope + visc) / (gamma * im)
+    m = h * lam / LAMBDA_DT_STICK - 1e-3  # as joint_friction_substeps
     if not m < 10000.0:
         return 10000
     return int(math.ceil(m))
@@ -429,9 +472,12 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
             if w0 * w1 <= 0.0:
                 cross = True
                 floor = max(floor, joint_friction_substeps(p, j, h, LAMBDA_DT_CROSS))
-            elif min(abs(w0), abs(w1)) <= 10.0 * p[o + C_eps_w] * p[o + C_gamma]:
-                smooth = False
-                floor = max(floor, joint_friction_substeps(p, j, h, LAMBDA_DT_STICK))
+            else:
+                a = min(abs(w0), abs(w1)) / (p[o + C_eps_w] * p[o + C_gamma])
+                if a <= 10.0:
+                    smooth = False
+                    floor = max(floor, joint_stick_substeps(p, j, h,
+                                                            max(a - STICK_MARGIN, 0.0)))
         if cross:
             m = max(n_sub, floor)
         elif not smooth:
@@ -485,7 +531,7 @@ def simulate(x0: np.ndarray, t0: float, tau_cmd: np.ndarray, p: np.ndarray,
     tf = np.empty((k_max + 1, n))
     x = x0.copy()
     hint = np.zeros(4 * n)
-    ws = np.empty((6, n * n + 6 * n))
+    ws = np.empty((WS_ROWS, ws_cols(n)))
     tm = np.empty(n)
     xs[0] = x
     for j in range(n):

@@ -201,7 +201,7 @@ def _hyst_start(coef, shape, current):
 
 
 _FRICTION_TERMS = ("friction_total", "friction_peak")
-_FRICTION_FLOORS = ("friction_peak",)
+_FRICTION_FLOORS = ("friction_peak", "friction_level_slope")
 
 EFFECTS: tuple[Effect, ...] = (
     Effect(
@@ -478,3 +478,19 @@ def friction_peak(p, m: int, e: int, s: int) -> tuple[float, float]:
     level *= 1.0 + max(p[e + s * E_drift_a], 0.0)
     visc = abs(p[m + M_b] + p[e + s * E_b_delta]) / gamma
     return level, visc
+
+
+@nb.njit(**HOT)
+def friction_level_slope(p, m: int, e: int, s: int) -> float:
+    """A bound of ``|d level / d w|`` (Nm s/rad) for the Coulomb-like level of
+    :func:`friction_law`, times the drift's largest factor: the Stribeck terms
+    ``f_s exp(-f_tau w^2)`` and ``strib_f exp(-(w / strib_v)^2)`` have the largest slopes
+    ``f_s sqrt(2 f_tau / e)`` and ``|strib_f| sqrt(2 / e) / strib_v``. Away from zero speed,
+    where ``tanh``'s slope has died out, this term (with the viscous one) is what is left of
+    the friction pole (the speed-aware stick floor of ``chain.joint_stick_substeps``)."""
+    c = math.sqrt(2.0 / math.e)
+    slope = p[m + M_f_s] * c * math.sqrt(max(p[m + M_f_tau], 0.0))
+    sv = p[e + s * E_strib_v]
+    if p[e + s * E_strib_f] != 0.0:
+        slope += abs(p[e + s * E_strib_f]) * c / sv
+    return slope * (1.0 + max(p[e + s * E_drift_a], 0.0))
