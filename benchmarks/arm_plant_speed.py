@@ -9,7 +9,9 @@ loop (as the master's compiled engine makes them), each the best of ``--repeat``
 rounds interleave today's 2-DOF plant and the chain, so the 2-DOF pair is a paired run. Targets
 (issue 13): the 6-joint plant FMU at >= 20x real time; the chain on the reference arm no more
 than 10 % slower than today's 2-DOF plant. The torque is a sum of sinusoids per joint (a
-fraction of each module's torque limit), so the joints move and reverse.
+fraction of each module's torque limit), so the joints move and reverse. Also printed per arm:
+the mean RK4 sub-steps per sample and the samples whose count a friction floor set (a joint
+reversing or sticking): counts, unlike times, do not depend on the machine's load.
 """
 
 from __future__ import annotations
@@ -143,6 +145,24 @@ def _compiled_loop(fmu: str, tau: np.ndarray) -> float:
     return wall * tau.shape[0] / (tau.shape[0] - 2)
 
 
+def substeps(arm, tau: np.ndarray) -> tuple[float, float]:
+    """Mean sub-steps per sample of the plant's scheme under ``tau``, and the fraction of
+    samples whose count is above the larger of ``n_coarse`` and the stiffness floor (a
+    friction floor, or ``n_sub``, set it)."""
+    n = arm.n
+    p = chain.pack(arm)
+    x = chain.initial_state(n, gamma=chain.gammas(arm))
+    hint, ws, tm = np.zeros(4 * n), chain.work_space(n), np.empty(n)
+    total = raised = 0
+    for k in range(tau.shape[0]):
+        chain.motor_torque_into(tau[k], p, tm)
+        stiff = chain.stiff_substeps(p, hint, arm.h_s)  # the hint of the sample's start
+        m = chain.step_ws(k * arm.h_s, x, tm, p, arm.h_s, d2.N_SUB, d2.N_COARSE, hint, ws)
+        total += m
+        raised += m > max(stiff, d2.N_COARSE)
+    return total / tau.shape[0], raised / tau.shape[0]
+
+
 def machine_ms() -> float:
     """Best wall time (ms) of a fixed workload, as benchmarks/plant_speed.py."""
     a = np.random.default_rng(0).standard_normal(200_000)
@@ -202,6 +222,15 @@ def main() -> None:
     print(f"{'what':52s} {'wall s':>8s} {'x real time':>12s} {'us/step':>8s}")
     for label, wall in best.items():
         print(f"{label:52s} {wall:8.3f} {s / wall:12.1f} {wall / n * 1e6:8.1f}")
+    for label, arm in loaded.items():
+        if not label.startswith("today"):
+            mean, raised = substeps(arm, torque(arm, n))
+            print(f"{label}: {mean:.2f} RK4 sub-steps per sample; {100 * raised:.1f} % of the"
+                  " samples raised above the stiffness floor by a joint reversing or sticking")
+    for host in ("FMU2Slave loop", "compiled loop"):
+        wall = best[f"6 joints: FMU, {host}"]
+        print(f"target: the 6-joint plant FMU at >= 20x real time, {host}: {s / wall:.1f}x, "
+              + ("met" if s / wall >= 20.0 else "missed"))
     for host in ("FMU2Slave loop", "compiled loop"):
         t2 = best[f"today's 2-DOF plant: FMU, {host}"]
         c2 = best[f"2 joints (reference arm file): FMU, {host}"]
