@@ -13,6 +13,8 @@ the true signals. Errors: ``mrm_cosim.fmi.slave`` and ``docs/fmu_errors.md``.
 
 from operator import attrgetter
 
+import numpy as np
+
 from mrm_cosim.fmi.slave import MrmSlave, declare
 from mrm_cosim.plant.arm_stepper import ArmStepper, arm_in_resources
 from mrm_cosim.plant.stepper import OUTPUT_NAMES, PlantStepper
