@@ -14,13 +14,17 @@ frozen dataclasses hold it:
 Their fields, units, descriptions and ranges are derived from :class:`~mrm_cosim.params.ArmParams`
 and :class:`~mrm_cosim.params.Effects` (declared once there), so the reference 2-DOF arm and
 an arm file cannot disagree on a range. :func:`load_arm` reads a TOML arm file and refuses a bad
-one with every problem listed at once; :meth:`Arm.from_params` and :meth:`Arm.to_params`
-convert between the reference parameter classes and a 2-joint arm.
+one with every problem listed at once, and :func:`save_arm` writes one (``improve --arm``'s
+improved model); :meth:`Arm.from_params` and :meth:`Arm.to_params` convert between the
+reference parameter classes and a 2-joint arm.
 """
 
 from __future__ import annotations
 
 import math
+import re
+import tomllib
+from collections.abc import Sequence
 from dataclasses import Field, dataclass, field, fields, make_dataclass, replace
 from importlib import resources
 from pathlib import Path
@@ -365,3 +369,79 @@ def _numbers(table: dict[str, Any], known: tuple[str, ...], where: str,
                 del out[key]
     return out
 
+
+
+# --- writing an arm file -------------------------------------------------------------------
+_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+def arm_text(arm: Arm, base: dict[str, Any] | None = None, header: Sequence[str] = (),
+             mark: str | None = None) -> str:
+    """The arm file (TOML, docs/arm_file.md) of ``arm``; :func:`load_arm` reads it back as
+    ``arm`` exactly (checked here: the floats are written as ``repr`` writes them).
+
+    Parameters
+    ----------
+    arm
+        The arm to write.
+    base
+        The parsed arm file ``arm`` was derived from (``improve --arm``'s input): the text keeps
+        its name, description, ``[module.NAME]`` tables and each joint's ``module``, and a
+        ``[[joint]]`` table gains only the fields whose value differs from what ``base`` gives
+        that joint. Without it, each ``[[joint]]`` table lists the fields that differ from the
+        reference module. The arm's own values (``g``, ``h_s``, ``seed``), the links and the
+        payload are always written in full.
+    header
+        Comment lines at the top of the file.
+    mark
+        A comment after every joint field that differs from ``base`` (say, what fitted it).
+    """
+    from mrm_cosim.cosim.generate import _comment, _value  # the project's TOML literals
+
+    base_arm = arm_from_dict(base, "base arm") if base is not None else None
+    if base_arm is not None and base_arm.n != arm.n:
+        raise ValueError(f"the arm has {arm.n} joints, its base file {base_arm.n}")
+
+    def key(k: str) -> str:
+        return k if _BARE_KEY.match(k) else _value(k)
+
+    def line(k: str, v: Any, note: str | None = None) -> str:
+        return f"{key(k)} = {_value(v)}" + (f"  # {_comment(note)}" if note else "")
+
+    out = [f"# {_comment(h)}" if h else "#" for h in header]
+    for k in ("name", "description"):
+        if base is not None and k in base:
+            out.append(line(k, base[k]))
+    seed = int(arm.seed) if float(arm.seed).is_integer() else arm.seed  # its range: integers
+    out += [line("g", arm.g), line("h_s", arm.h_s), line("seed", seed)]
+    for name, table in (base or {}).get("module", {}).items():
+        out += ["", f"[module.{key(name)}]"] + [line(k, v) for k, v in table.items()]
+    ref = Joint()
+    for i, jt in enumerate(arm.joints):
+        out += ["", "[[joint]]"]
+        if base_arm is None:
+            out += [line(f, getattr(jt, f)) for f in JOINT_FIELDS
+                    if getattr(jt, f) != getattr(ref, f)]
+            continue
+        table = dict(base["joint"][i])
+        changed = {f for f in JOINT_FIELDS if getattr(jt, f) != getattr(base_arm.joints[i], f)}
+        table.update({f: getattr(jt, f) for f in JOINT_FIELDS if f in changed})
+        out += [line(k, v, mark if k in changed else None) for k, v in table.items()]
+    for lk in arm.links:
+        out += ["", "[[link]]"] + [line(f, getattr(lk, f)) for f in LINK_FIELDS]
+    moved = base_arm is not None and arm.m_p != base_arm.m_p
+    out += ["", "[payload]", line("m", arm.m_p, mark if moved else None)]
+    text = "\n".join(out) + "\n"
+    if arm_from_dict(tomllib.loads(text), "written arm") != arm:  # a bug here, not the user's
+        raise RuntimeError("the written arm file does not read back as the arm")
+    return text
+
+
+def save_arm(path: str | Path, arm: Arm, base: str | Path | None = None,
+             header: Sequence[str] = (), mark: str | None = None) -> Path:
+    """Write :func:`arm_text` of ``arm`` to ``path`` atomically (missing parent folders are
+    created); ``base`` is the arm file ``arm`` was derived from (its path). Returns ``path``."""
+    from mrm_cosim.paths import atomic_write
+
+    doc = read_toml(base, "arm file") if base is not None else None
+    return atomic_write(path, arm_text(arm, doc, header, mark))

@@ -303,6 +303,13 @@ def _arm_option(args: argparse.Namespace):
         raise UserError(str(exc)) from None
 
 
+def _one_model(args: argparse.Namespace) -> None:
+    """Refuse ``--arm`` with ``--model``: both give the model."""
+    if getattr(args, "arm", None) is not None and getattr(args, "model", None):
+        raise UserError("--arm and --model both give the model; give one (the arm file holds "
+                        "each joint's effects)")
+
+
 def _load_file(path: str, arm=None) -> dict:
     """Strictly load a measurement file; say which of its columns the tools do not use."""
     from mrm_cosim.measurements import MeasurementError, load_measurements
@@ -334,10 +341,8 @@ def _load_data_and_model(args: argparse.Namespace):
     from mrm_cosim.diagnosis.inputs import load_case, load_model_or_reference
     from mrm_cosim.measurements import MeasurementError
 
+    _one_model(args)
     chain_arm = _arm_option(args)
-    if chain_arm is not None and getattr(args, "model", None):
-        raise UserError("--arm and --model both give the model; give one (the arm file holds "
-                        "each joint's effects)")
     try:
         if chain_arm is not None:
             arm, eff = chain_arm, None
@@ -467,9 +472,6 @@ def _fleet_mode(args: argparse.Namespace) -> bool:
     fleet = (len(args.data) > 1 or any(is_pattern(d) for d in args.data)
              or args.out is not None or args.scheduler is not None
              or args.workers is not None or args.no_reports)
-    if fleet and getattr(args, "arm", None) is not None:
-        raise UserError("--arm: a fleet (several files) is diagnosed with the 2-DOF model of "
-                        "--model; give one file with --arm")
     if not fleet:
         args.data = args.data[0]
     return fleet
@@ -491,6 +493,7 @@ def cmd_fleet(args: argparse.Namespace) -> int:
         files = fleet_files(args.data)
     except ValueError as exc:
         raise UserError(str(exc)) from None
+    _one_model(args)
     if args.model:
         from mrm_cosim.diagnosis.inputs import load_model_or_reference
 
@@ -498,7 +501,8 @@ def cmd_fleet(args: argparse.Namespace) -> int:
             load_model_or_reference(args.model)
         except ParameterError as exc:
             raise UserError(str(exc)) from None
-    inputs = [*files, *([args.model] if args.model else [])]
+    _arm_option(args)  # a bad arm file is refused before any task starts
+    inputs = [*files, *([args.model] if args.model else []), args.arm]
     out = _out(args.out or "out/fleet", "folder", "--out", *inputs)
     outputs = fleet_outputs(files, out, args.command)
     for p in outputs:
@@ -514,7 +518,8 @@ def cmd_fleet(args: argparse.Namespace) -> int:
     try:
         res = run_fleet([str(f) for f in files], out, command=args.command,
                         add=list(dict.fromkeys(getattr(args, "add", None) or [])),
-                        model=args.model, scheduler=args.scheduler, workers=args.workers,
+                        model=args.model, arm=args.arm, scheduler=args.scheduler,
+                        workers=args.workers,
                         reports=not args.no_reports, progress=TextProgress(len(files),
                                                                            unit="files"))
     except (ValueError, ParameterError) as exc:  # SweepError too: no scheduler answered
@@ -559,7 +564,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
 
 def cmd_improve(args: argparse.Namespace) -> int:
     """Add effects, fit them on the first 70 %, report the held-out error."""
-    from mrm_cosim.diagnosis.improve import fit_model, save_model
+    from mrm_cosim.diagnosis.improve import fit_model, save_improved
     from mrm_cosim.params import EFFECT_NAMES, ParameterError
 
     for e in args.add:
@@ -567,10 +572,6 @@ def cmd_improve(args: argparse.Namespace) -> int:
             raise UserError(f"--add {e}: unknown effect; known: {', '.join(EFFECT_NAMES)}")
     if _fleet_mode(args):
         return cmd_fleet(args)
-    if getattr(args, "arm", None) is not None:
-        # the fit's free parameters, bounds and start values are the 2-DOF Effects' fields
-        raise UserError("improve --arm: improve fits the 2-DOF reference layout only for now; "
-                        "use --model (compare and diagnose take --arm)")
     data, arm, eff = _load_data_and_model(args)
     try:
         imp = fit_model(data, list(dict.fromkeys(args.add)), arm, eff)
@@ -588,8 +589,10 @@ def cmd_improve(args: argparse.Namespace) -> int:
     details = ["parameters: " + ", ".join(f"{k} = {v:.6g}" for k, v in imp.parameters.items())]
     _render(args, f, data, imp.to_dict(), details)
     if args.save_model:
-        save_model(args.save_model, imp.arm, imp.model_effects)
-        print(f"wrote model {args.save_model} (use with --model, or as FMU parameters)")
+        save_improved(args.save_model, imp, args.data, args.arm)
+        print(f"wrote arm file {args.save_model} (use with --arm, or build --arm)"
+              if args.arm is not None else
+              f"wrote model {args.save_model} (use with --model, or as FMU parameters)")
     return 0
 
 
@@ -847,7 +850,8 @@ def build_parser() -> argparse.ArgumentParser:
             d.add_argument("--add", action="append", required=True, metavar="EFFECT",
                            help="effect to add (repeat for several)")
             d.add_argument("--save-model", default=None, help="write the improved model "
-                           "file (TOML) here")
+                           "file (TOML) here; with --arm an arm file: the given arm with the "
+                           "fitted fields set in its joints")
         d.set_defaults(func=func)
     return ap
 

@@ -83,7 +83,7 @@ def test_three_joint_round_trip(tmp_path, capsys):
                  "--report", str(tmp_path / "rep")]) == 0
     assert "cogging" in (tmp_path / "rep" / "index.html").read_text()
     out = capsys.readouterr().out
-    assert "missing: cogging" in out and "improve --add" not in out, out
+    assert "missing: cogging" in out and "improve --arm ARM.toml --add cogging" in out, out
     diag = json.loads(dj.read_text())
     assert diag["missing_effects"][0] == "cogging", diag["missing_effects"]
     assert len(diag["fit"]["residual_scale"]) == 9
@@ -106,8 +106,6 @@ def test_the_tools_check_the_file_against_the_arm(tmp_path, capsys):
              r"column 'q_ref_3' is for joint 3, but the arm has 2 joints")
     _refused(capsys, ["compare", f, "--arm", ARM3, "--model", ARM3],
              r"--arm and --model both give the model")
-    _refused(capsys, ["improve", f, "--arm", ARM3, "--add", "cogging"],
-             r"improve --arm: improve fits the 2-DOF reference layout only")
     _refused(capsys, ["synth", "--arm", tmp_path / "none.toml", "-o", tmp_path / "x.csv"],
              r"none\.toml")
     _refused(capsys, ["diagnose", f, "--arm", ARM3],

@@ -29,6 +29,13 @@ Coulomb and viscous levels with them (a friction that varies with position or ti
 its mean level); the others fit their own parameters. Nonlinear shape parameters without a good
 local start (a harmonic number, a Stribeck speed, a hysteresis width) start from the best
 variant of the diagnosis grid, or from the definition's ``grid`` of starts.
+
+The model is the 2-DOF :class:`~mrm_cosim.params.ArmParams` with its
+:class:`~mrm_cosim.params.Effects`, or an N-joint :class:`~mrm_cosim.arm.Arm` of an arm file
+(docs/arm_file.md), which carries each joint's effects itself. For an arm the fit frees the
+same parameters on every joint (named ``<stem>_<i>`` as the 2-DOF ``Effects`` fields, i = 1..N)
+and the payload's ``m_p`` (the arm file's ``[payload] m``); the improved arm is written as an
+arm file (:func:`mrm_cosim.arm.save_arm`).
 """
 
 from __future__ import annotations
@@ -41,11 +48,13 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
+from mrm_cosim.arm import Arm
 from mrm_cosim.diagnosis.candidates import CANDIDATES, make_context
 from mrm_cosim.diagnosis.diagnose import DECIMATE
 from mrm_cosim.diagnosis.residuals import (
     SMOOTH_WINDOW,
     SPEED_BAND,
+    channels,
     estimate_signals,
     noise_level,
     residuals,
@@ -67,28 +76,61 @@ class Param:
     log: bool = False
 
 
-def _free(effect: Effect) -> list[Param]:
-    """The fitted parameters of ``effect``: those of its definition with fit bounds
-    (``plant/effects.py``), then, for a friction effect that re-fits the friction level, those
-    of ``coulomb_viscous``; per joint, joint 1 then 2."""
+def _free(effect: Effect, n: int = 2) -> list[Param]:
+    """The fitted parameters of ``effect`` on an ``n``-joint arm: those of its definition with
+    fit bounds (``plant/effects.py``), then, for a friction effect that re-fits the friction
+    level, those of ``coulomb_viscous``; per joint, joint 1 to n."""
     own = [p for p in effect.params if p.fit is not None]
     if effect.refits_friction:
         own += [p for p in BY_NAME["coulomb_viscous"].params if p.fit is not None]
     out = []
     for p in own:
-        names = [p.stem] if p.arm_field else [f"{p.stem}_{j}" for j in (1, 2)]
+        names = [p.stem] if p.arm_field else [f"{p.stem}_{j}" for j in range(1, n + 1)]
         out += [Param(n, p.fit.lo, p.fit.hi, p.fit.log) for n in names]
     return out
 
 
-#: effect -> its fitted parameters and their bounds (from the effect definitions)
+#: effect -> its fitted parameters and their bounds (from the effect definitions), 2-DOF arm
 FREE: dict[str, list[Param]] = {e.name: _free(e) for e in EFFECTS}
+
+
+def joint_count(arm: ArmParams | Arm) -> int:
+    """Joints of a model: an :class:`~mrm_cosim.arm.Arm`'s, 2 for ``ArmParams``."""
+    return arm.n if isinstance(arm, Arm) else 2
+
+
+def _get(arm: ArmParams | Arm, effects: Effects | None, name: str) -> float:
+    """A fitted parameter's present value: ``m_p``, or the effect field ``<stem>_<i>``."""
+    if name == "m_p":
+        return float(arm.m_p)
+    if isinstance(arm, Arm):
+        stem, i = name.rsplit("_", 1)
+        return float(getattr(arm.joints[int(i) - 1], stem))
+    return float(getattr(effects, name))
+
+
+def _set(arm: ArmParams | Arm, effects: Effects | None, values: dict[str, float]
+         ) -> tuple[ArmParams | Arm, Effects | None]:
+    """The model with ``values`` (``m_p`` and effect fields ``<stem>_<i>``) set; an
+    :class:`~mrm_cosim.arm.Arm` gets its effect fields on joint i."""
+    arm_changes = {k: v for k, v in values.items() if k == "m_p"}
+    eff_changes = {k: v for k, v in values.items() if k != "m_p"}
+    if not isinstance(arm, Arm):
+        return arm.replace(**arm_changes), effects.replace(**eff_changes)
+    arm = arm.replace(**arm_changes)
+    per_joint: dict[int, dict[str, float]] = {}
+    for name, v in eff_changes.items():
+        stem, i = name.rsplit("_", 1)
+        per_joint.setdefault(int(i) - 1, {})[stem] = v
+    for j, changes in per_joint.items():
+        arm = arm.with_joint(j, **changes)
+    return arm, effects
 
 
 class _Problem:
     """Weighted, decimated residuals of a time slice of the file, for a parameter vector."""
 
-    def __init__(self, data, arm: ArmParams, effects: Effects, lo: int, hi: int,
+    def __init__(self, data, arm: ArmParams | Arm, effects: Effects | None, lo: int, hi: int,
                  scale: np.ndarray | None = None, speed_band: float = SPEED_BAND,
                  realizations: int = NOISE_REALIZATIONS) -> None:
         part = {k: np.asarray(v)[lo:hi] for k, v in data.items()}
@@ -103,37 +145,31 @@ class _Problem:
                                  speed_band=speed_band)
         self.scale = self.noise if scale is None else scale
 
-    def vector(self, arm: ArmParams, effects: Effects) -> np.ndarray:
+    def vector(self, arm: ArmParams | Arm, effects: Effects | None) -> np.ndarray:
         r = residuals(self.sig, arm, effects, speed_band=self.band, at=self.idx) / self.scale
         r = r - r.mean(axis=0)  # offsets (sensor biases) are not what an effect explains
         return r.ravel()
 
-    def error(self, arm: ArmParams, effects: Effects) -> float:
+    def error(self, arm: ArmParams | Arm, effects: Effects | None) -> float:
         """RMS of the residuals beyond what sensor noise explains (see module doc)."""
-        r = self.vector(arm, effects).reshape(-1, 6)
+        r = self.vector(arm, effects).reshape(-1, 3 * self.sig.n)
         var = np.mean(r * r, axis=0)
         noise = (self.noise / self.scale) ** 2
         return float(np.sqrt(np.mean(np.maximum(var - noise, 0.0))))
 
-    def total(self, arm: ArmParams, effects: Effects) -> float:
+    def total(self, arm: ArmParams | Arm, effects: Effects | None) -> float:
         v = self.vector(arm, effects)
         return float(np.sqrt(np.mean(v * v)))
 
 
-def _apply(arm: ArmParams, effects: Effects, params: list[Param], x: np.ndarray
-           ) -> tuple[ArmParams, Effects]:
-    arm_changes, eff_changes = {}, {}
-    for p, v in zip(params, x, strict=True):
-        val = float(math.exp(v) if p.log else v)
-        if p.name == "m_p":
-            arm_changes["m_p"] = val
-        else:
-            eff_changes[p.name] = val
-    return arm.replace(**arm_changes), effects.replace(**eff_changes)
+def _apply(arm: ArmParams | Arm, effects: Effects | None, params: list[Param], x: np.ndarray
+           ) -> tuple[ArmParams | Arm, Effects | None]:
+    return _set(arm, effects, {p.name: float(math.exp(v) if p.log else v)
+                               for p, v in zip(params, x, strict=True)})
 
 
-def _start_values(effect: str, ctx_problem: _Problem, effects: Effects, arm: ArmParams
-                  ) -> dict[str, float]:
+def _start_values(effect: str, ctx_problem: _Problem, effects: Effects | None,
+                  arm: ArmParams | Arm) -> dict[str, float]:
     """Starting values: the effect definition's ``start`` (``plant/effects.py``) of the best
     diagnosis variant's shape and linear coefficients; none for an effect started from its
     ``grid`` only (:func:`_grid_starts`)."""
@@ -169,25 +205,26 @@ def _start_values(effect: str, ctx_problem: _Problem, effects: Effects, arm: Arm
     if any(p.arm_field for p in spec.params):  # payload: the arm's own field
         return spec.start(lookup(""), v.shape, lambda stem: float(getattr(arm, stem)))
     s: dict[str, float] = {}
-    for j in (1, 2):
+    for j in range(1, joint_count(arm) + 1):
         vals = spec.start(lookup(f"_{j}"), v.shape,
-                          lambda stem, j=j: float(getattr(effects, f"{stem}_{j}")))
+                          lambda stem, j=j: _get(arm, effects, f"{stem}_{j}"))
         s.update({f"{k}_{j}": val for k, val in vals.items()})
     return s
 
 
-def _grid_starts(effect: str) -> list[dict[str, float]]:
+def _grid_starts(effect: str, n: int = 2) -> list[dict[str, float]]:
     """Several starts for effects whose plant form is not linear in a shape parameter (the
-    ``grid`` of its definition, for both joints)."""
+    ``grid`` of its definition, for every joint of an ``n``-joint arm)."""
     grid = BY_NAME[effect].grid
     if not grid:
         return [{}]
-    return [{f"{k}_{j}": val for j in (1, 2) for k, val in g.items()} for g in grid]
+    return [{f"{k}_{j}": val for j in range(1, n + 1) for k, val in g.items()} for g in grid]
 
 
 @dataclass
 class HeldOut:
-    """Weighted residuals of one model on the held-out part (decimated samples x 6 channels)."""
+    """Weighted residuals of one model on the held-out part (decimated samples x 3n channels,
+    :func:`~mrm_cosim.diagnosis.residuals.channels` of the n joints)."""
 
     residual: np.ndarray  # in units of the training part's noise levels, mean removed
     noise: np.ndarray  # per channel, the share of sensor noise in those units
@@ -219,8 +256,8 @@ class Improvement:
 
     effects: list[str]
     parameters: dict[str, float]  # fitted and fixed (start) values
-    arm: ArmParams  # the improved model
-    model_effects: Effects
+    arm: ArmParams | Arm  # the improved model (an Arm carries its effects per joint)
+    model_effects: Effects | None  # None with an Arm
     before: HeldOut  # the model given to fit_model, on the held-out part
     after: HeldOut  # the improved model, same samples and weights
     held_out_time: np.ndarray  # time of the held-out decimated samples (s)
@@ -244,11 +281,31 @@ class Improvement:
         b = self.error_before
         return 1.0 - self.error_after / b if b > 0 else 0.0
 
+    @property
+    def channels(self) -> tuple[str, ...]:
+        """The residual channels of the per-channel errors (link, motor, current rows)."""
+        return channels(self.before.residual.shape[1] // 3)
+
+    def model_dict(self) -> dict:
+        """The improved model as JSON: ``m_p`` and the effect fields that are not off, named
+        ``<stem>_<i>`` (for an arm too, from its joints)."""
+        if isinstance(self.arm, Arm):
+            from mrm_cosim.arm import EFFECT_STEMS, Joint
+
+            off = Joint()
+            eff = {f"{s}_{i}": getattr(jt, s) for s in EFFECT_STEMS
+                   for i, jt in enumerate(self.arm.joints, 1)
+                   if getattr(jt, s) != getattr(off, s)}
+            return {"arm": {"m_p": self.arm.m_p}, "effects": eff}
+        ref = Effects()
+        return {"arm": {"m_p": self.arm.m_p},
+                "effects": {f.name: getattr(self.model_effects, f.name)
+                            for f in fields(Effects)
+                            if getattr(self.model_effects, f.name) != getattr(ref, f.name)}}
+
     def to_dict(self) -> dict:
         """JSON-ready result (the keys of :func:`improve`)."""
-        from mrm_cosim.diagnosis.residuals import CHANNELS
-
-        ref = Effects()
+        chans = self.channels
         return {
             "effects": list(self.effects),
             "parameters": dict(self.parameters),
@@ -257,9 +314,9 @@ class Improvement:
             "reduction": self.reduction,
             "total_before": self.before.total,
             "total_after": self.after.total,
-            "per_channel_before": dict(zip(CHANNELS, self.before.per_channel.tolist(),
+            "per_channel_before": dict(zip(chans, self.before.per_channel.tolist(),
                                            strict=True)),
-            "per_channel_after": dict(zip(CHANNELS, self.after.per_channel.tolist(),
+            "per_channel_after": dict(zip(chans, self.after.per_channel.tolist(),
                                           strict=True)),
             "train_error_before": self.train_error_before,
             "train_error_after": self.train_error_after,
@@ -270,15 +327,12 @@ class Improvement:
                                 "filtered consistently with the acceleration estimate and with "
                                 "the friction's sign unknown within SPEED_BAND of zero speed) "
                                 "beyond the part that sensor noise explains",
-            "model": {"arm": {"m_p": self.arm.m_p},
-                      "effects": {f.name: getattr(self.model_effects, f.name)
-                                  for f in fields(Effects)
-                                  if getattr(self.model_effects, f.name) != getattr(ref, f.name)}},
+            "model": self.model_dict(),
         }
 
 
 def fit_effects(data: dict[str, np.ndarray], effects_to_add: list[str],
-                arm: ArmParams | None = None, effects: Effects | None = None,
+                arm: ArmParams | Arm | None = None, effects: Effects | None = None,
                 train_fraction: float = TRAIN_FRACTION, max_nfev: int = 60) -> dict:
     """:func:`fit_model` as a dict: its :meth:`~Improvement.to_dict` and the improved model
     under ``_arm`` and ``_effects``."""
@@ -287,7 +341,7 @@ def fit_effects(data: dict[str, np.ndarray], effects_to_add: list[str],
 
 
 def fit_model(data: dict[str, np.ndarray], effects_to_add: list[str],
-              arm: ArmParams | None = None, effects: Effects | None = None,
+              arm: ArmParams | Arm | None = None, effects: Effects | None = None,
               train_fraction: float = TRAIN_FRACTION, max_nfev: int = 60) -> Improvement:
     """Fit ``effects_to_add`` on the first ``train_fraction`` of ``data``, score the rest.
 
@@ -298,7 +352,10 @@ def fit_model(data: dict[str, np.ndarray], effects_to_add: list[str],
     effects_to_add
         Effect names (``params.EFFECT_NAMES``).
     arm, effects
-        The model to improve (default: the reference arm, no effects).
+        The model to improve (default: the reference arm, no effects): the 2-DOF
+        ``ArmParams`` with its ``Effects``, or an N-joint :class:`~mrm_cosim.arm.Arm`
+        (``effects`` None or without any effect on: the arm carries its joints' effects).
+        ``data`` must have the arm's joints.
     train_fraction
         Share of the file used for the fit; the error is reported on the rest.
     max_nfev
@@ -312,33 +369,37 @@ def fit_model(data: dict[str, np.ndarray], effects_to_add: list[str],
         if e not in EFFECT_NAMES:
             raise ParameterError(f"unknown effect {e!r}; known: {', '.join(EFFECT_NAMES)}")
     arm = arm or ArmParams()
-    effects = effects or Effects()
+    if isinstance(arm, Arm):
+        if effects is not None and effects.active():
+            raise ParameterError("an Arm carries its effects per joint: give them in its "
+                                 "joints, not as Effects")
+        effects = None
+    else:
+        effects = effects or Effects()
+    n_joints = joint_count(arm)
     n = len(data["time"])
     cut = int(round(n * train_fraction))
     train = _Problem(data, arm, effects, 0, cut)
     test = _Problem(data, arm, effects, cut, n, scale=train.scale)
     params: list[Param] = []
     for e in effects_to_add:
-        for p in FREE[e]:
+        for p in _free(BY_NAME[e], n_joints):
             if p.name not in {q.name for q in params}:
                 params.append(p)
     start = {}
     for e in effects_to_add:
         start.update(_start_values(e, train, effects, arm))
-    cur_arm, cur_eff = _apply(arm, effects.replace(**{k: v for k, v in start.items()
-                                                       if k != "m_p" and
-                                                       k not in {p.name for p in params}}),
-                              [], np.array([]))
+    # the start values of what is not fitted (a harmonic number, say) are fixed in the model
+    cur_arm, cur_eff = _set(arm, effects, {k: v for k, v in start.items()
+                                           if k != "m_p" and k not in {p.name for p in params}})
 
     def x_of(values: dict[str, float]) -> np.ndarray:
         out = []
         for p in params:
             if p.name in values:
                 v = values[p.name]
-            elif p.name == "m_p":
-                v = cur_arm.m_p
             else:
-                v = getattr(cur_eff, p.name)
+                v = _get(cur_arm, cur_eff, p.name)
             v = min(max(v, p.lo), p.hi)
             out.append(math.log(max(v, 1e-300)) if p.log else v)
         return np.array(out)
@@ -353,7 +414,7 @@ def fit_model(data: dict[str, np.ndarray], effects_to_add: list[str],
     best = None
     starts = [start]
     for e in effects_to_add:
-        extra = _grid_starts(e)
+        extra = _grid_starts(e, n_joints)
         if extra != [{}]:
             starts = [s | g for s in starts for g in extra]
     for s in starts:
@@ -367,16 +428,17 @@ def fit_model(data: dict[str, np.ndarray], effects_to_add: list[str],
         best = least_squares(fun, best.x, bounds=(lo, hi), x_scale="jac", max_nfev=max_nfev,
                              diff_step=1e-4)
     new_arm, new_eff = _apply(cur_arm, cur_eff, params, best.x)
-    new_arm, new_eff = new_arm.validate(), new_eff.validate()
-    fitted = {p.name: (new_arm.m_p if p.name == "m_p" else getattr(new_eff, p.name))
-              for p in params}
+    new_arm = new_arm.validate()
+    new_eff = None if new_eff is None else new_eff.validate()
+    fitted = {p.name: _get(new_arm, new_eff, p.name) for p in params}
     fixed = {k: v for k, v in start.items() if k not in fitted}
     noise = test.noise / test.scale
+    c = 3 * n_joints
     return Improvement(
         effects=list(effects_to_add), parameters={**fixed, **fitted}, arm=new_arm,
         model_effects=new_eff,
-        before=HeldOut(test.vector(arm, effects).reshape(-1, 6), noise),
-        after=HeldOut(test.vector(new_arm, new_eff).reshape(-1, 6), noise),
+        before=HeldOut(test.vector(arm, effects).reshape(-1, c), noise),
+        after=HeldOut(test.vector(new_arm, new_eff).reshape(-1, c), noise),
         held_out_time=test.sig.t[test.idx].copy(),
         train_error_before=train.error(arm, effects),
         train_error_after=train.error(new_arm, new_eff),
@@ -384,7 +446,7 @@ def fit_model(data: dict[str, np.ndarray], effects_to_add: list[str],
 
 
 def improve(data: dict[str, np.ndarray], effects_to_add: list[str],
-            arm: ArmParams | None = None, effects: Effects | None = None) -> dict:
+            arm: ArmParams | Arm | None = None, effects: Effects | None = None) -> dict:
     """Public API: :func:`fit_model`'s JSON-ready result (:meth:`Improvement.to_dict`)."""
     return fit_model(data, effects_to_add, arm, effects).to_dict()
 
@@ -404,6 +466,26 @@ def save_model(path: str | Path, arm: ArmParams, effects: Effects) -> Path:
     lines += [f"{f.name} = {getattr(effects, f.name)!r}" for f in fields(Effects)
               if getattr(effects, f.name) != getattr(ref_e, f.name)]
     return atomic_write(path, "\n".join(lines) + "\n")
+
+
+def save_improved(path: str | Path, imp: Improvement, data: str | Path,
+                  arm_file: str | Path | None = None) -> Path:
+    """Write the improved model of ``imp``, fitted on the measurement file ``data``: for an
+    N-joint arm the arm file ``arm_file`` with the fitted fields set in its joints
+    (:func:`mrm_cosim.arm.save_arm`, marked ``# fitted``, with a header saying what the fit
+    did); for the 2-DOF model a model file (:func:`save_model`). Returns ``path``."""
+    if not isinstance(imp.arm, Arm):
+        return save_model(path, imp.arm, imp.model_effects)
+    from mrm_cosim.arm import save_arm
+
+    src = Path(arm_file).name if arm_file is not None else "the arm"
+    header = [f"{src} improved by `mrm-cosim improve --add {' --add '.join(imp.effects)}` "
+              f"on {Path(data).name}:",
+              f"fitted on the first {imp.train_fraction:.0%} of the file, held-out error "
+              f"{imp.error_before:.3g} -> {imp.error_after:.3g} noise levels beyond sensor "
+              "noise (docs/arm_file.md).",
+              "The fitted fields are marked; the rest is the original arm file's."]
+    return save_arm(path, imp.arm, base=arm_file, header=header, mark="fitted")
 
 
 def load_model(path: str | Path) -> tuple[ArmParams, Effects]:

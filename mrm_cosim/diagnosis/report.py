@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from mrm_cosim.diagnosis.compare import FAIL_THRESHOLD, REVERSAL_SPEED, Analysis
-from mrm_cosim.diagnosis.residuals import CHANNELS, channels, modules
+from mrm_cosim.diagnosis.residuals import channels, modules
 from mrm_cosim.diagnosis.verdict import EVERYWHERE, Findings, Verdict, verdict
 
 _NBINS = 30
@@ -330,10 +330,12 @@ def _fig_improvement(imp) -> bytes:
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.8), gridspec_kw={"width_ratios": [1, 1.6]})
     ax = axes[0]
-    x = np.arange(6)
+    names = imp.channels
+    nc = len(names)
+    x = np.arange(nc)
     ax.bar(x - 0.2, imp.before.per_channel, 0.4, label=f"before ({imp.error_before:.3g} overall)")
     ax.bar(x + 0.2, imp.after.per_channel, 0.4, label=f"after ({imp.error_after:.3g} overall)")
-    ax.set_xticks(x, CHANNELS, rotation=30)
+    ax.set_xticks(x, names, rotation=30)
     ax.set_ylabel("held-out error beyond sensor noise (noise levels)")
     ax.set_title(f"added {', '.join(imp.effects)}: reduction {imp.reduction:.1%}", fontsize=10)
     ax.legend(fontsize=8)
@@ -342,12 +344,12 @@ def _fig_improvement(imp) -> bytes:
     rb, ra = imp.before.residual, imp.after.residual
     # one common scale for every channel, so that the rows compare
     sb = max(3.0, float(np.nanpercentile(np.abs(rb), 99)))
-    for c in range(6):
-        ax2.plot(tt, rb[:, c] / sb + 2 * (5 - c), color="tab:blue", lw=0.6,
+    for c in range(nc):
+        ax2.plot(tt, rb[:, c] / sb + 2 * (nc - 1 - c), color="tab:blue", lw=0.6,
                  label="before" if c == 0 else None)
-        ax2.plot(tt, ra[:, c] / sb + 2 * (5 - c), color="tab:orange", lw=0.6,
+        ax2.plot(tt, ra[:, c] / sb + 2 * (nc - 1 - c), color="tab:orange", lw=0.6,
                  label="after" if c == 0 else None)
-    ax2.set_yticks([2 * (5 - c) for c in range(6)], CHANNELS)
+    ax2.set_yticks([2 * (nc - 1 - c) for c in range(nc)], names)
     ax2.set_xlabel("time (s), held-out part")
     ax2.set_title(f"held-out residuals (offset per channel; one division = {sb:.3g} noise "
                   "levels)", fontsize=10)

@@ -21,6 +21,7 @@ import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from mrm_cosim.arm import Arm
 from mrm_cosim.diagnosis.compare import FAIL_THRESHOLD, Analysis
 from mrm_cosim.params import ArmParams, Effects
 
@@ -264,8 +265,6 @@ def _missing(diag: dict, fails: bool) -> tuple[str, str | None, list[str]]:
 
 
 def _improvement(imp, diag: dict | None) -> tuple[str, list[str]]:
-    from mrm_cosim.diagnosis.residuals import CHANNELS
-
     names = _and(imp.effects)
     b, a, red = imp.error_before, imp.error_after, imp.reduction
     part = f"last {_pct(1 - imp.train_fraction)} of the file, not used by the fit"
@@ -282,7 +281,7 @@ def _improvement(imp, diag: dict | None) -> tuple[str, list[str]]:
             else "; a misfit beyond sensor noise remains")
     pb, pa = imp.before.per_channel, imp.after.per_channel
     details = [f"{c}: {_nl(pb[k])} -> {_nl(pa[k])} noise levels beyond noise"
-               for k, c in enumerate(CHANNELS) if max(pb[k], pa[k]) > 0.1]
+               for k, c in enumerate(imp.channels) if max(pb[k], pa[k]) > 0.1]
     details.append(f"training part: {_nl(imp.train_error_before)} -> "
                    f"{_nl(imp.train_error_after)}")
     if diag is not None:
@@ -305,11 +304,11 @@ def verdict(f: Findings) -> Verdict:
         v.hint = ("`mrm-cosim diagnose` names the missing effect" if fails
                   else "nothing to diagnose")
     elif f.improvement is None and f.diagnosis and f.diagnosis["missing_effects"] != ["none"]:
-        if f.analysis.sig.n != 2:
-            # improve fits the 2-DOF layout only (the CLI refuses improve --arm)
-            v.hint = ("set the effect's parameters in the arm file's [[joint]] tables and "
-                      "compare again (improve does not fit N-joint arms yet)")
+        adds = " --add ".join(f.diagnosis["missing_effects"])
+        if isinstance(f.analysis.arm, Arm):  # an arm file's model (--arm)
+            v.hint = (f"`mrm-cosim improve --arm ARM.toml --add {adds}` fits it on every joint "
+                      "and scores it on held-out data")
         else:
-            v.hint = ("`mrm-cosim improve --add " + " --add ".join(f.diagnosis["missing_effects"])
-                      + "` fits it and scores it on held-out data")
+            v.hint = (f"`mrm-cosim improve --add {adds}` fits it and scores it on held-out "
+                      "data")
     return v

@@ -12,7 +12,9 @@ writes, in the output folder:
   ``models/<name>.toml`` (``--model`` of the other commands takes it).
 
 A file that cannot be read, diagnosed or fitted is a row with its error (``status`` ``failed``;
-``lost`` if the engine gave up on the task); the others go on. The model file is checked once,
+``lost`` if the engine gave up on the task); the others go on. The model is the 2-DOF model
+file (``model``) or an N-joint arm file (``arm``, docs/arm_file.md: every file must have its
+joints, and ``improve`` writes each file's fitted model as an arm file); it is checked once,
 before any task starts.
 """
 
@@ -103,9 +105,10 @@ def _report_name(path: Path, taken: set[str]) -> str:
 
 
 def _task(path: str, model: str | None, columns: Sequence[str],
-          work: Callable[..., None]) -> dict[str, Any]:
-    """A fleet row: load the file and the model, run ``work(row, data, arm, effects)``; any
-    failure becomes the row's error (a bad file must not stop the fleet)."""
+          work: Callable[..., None], arm: str | None = None) -> dict[str, Any]:
+    """A fleet row: load the file and the model (the model file ``model``, or the arm file
+    ``arm``), run ``work(row, data, arm, effects)``; any failure becomes the row's error (a bad
+    file must not stop the fleet)."""
     from mrm_cosim.diagnosis.inputs import load_case
     from mrm_cosim.sweep.engine import _worker_name
 
@@ -113,7 +116,12 @@ def _task(path: str, model: str | None, columns: Sequence[str],
     row: dict[str, Any] = {c: "" for c in columns}
     row.update(file=path, status="failed", worker=_worker_name())
     try:
-        work(row, *load_case(path, model))
+        if arm is not None:
+            from mrm_cosim.arm import load_arm
+
+            work(row, *load_case(path, arm=load_arm(arm)))
+        else:
+            work(row, *load_case(path, model))
         row["status"] = "ok"
     except Exception as exc:  # noqa: BLE001 - a bad file is its row's error
         row["error"] = f"{type(exc).__name__}: {exc}"
@@ -142,8 +150,8 @@ def _write_json(path: Path, obj: dict) -> None:
     atomic_write(path, dumps_strict({k: v for k, v in obj.items() if not k.startswith("_")}))
 
 
-def diagnose_file(path: str, report_dir: str | None, model: str | None = None
-                  ) -> dict[str, Any]:
+def diagnose_file(path: str, report_dir: str | None, model: str | None = None,
+                  arm: str | None = None) -> dict[str, Any]:
     """``mrm-cosim diagnose`` of one file (on a worker); never raises for a bad file.
 
     Parameters
@@ -154,6 +162,8 @@ def diagnose_file(path: str, report_dir: str | None, model: str | None = None
         Folder for ``diagnosis.json`` and the report (None: neither).
     model
         Model file, or None for the reference arm.
+    arm
+        Arm file (docs/arm_file.md), the model instead of ``model``.
 
     Returns
     -------
@@ -171,11 +181,11 @@ def diagnose_file(path: str, report_dir: str | None, model: str | None = None
             _report(row, report_dir, "diagnosis.json", res, path, data, arm, eff,
                     diagnosis=res)
 
-    return _task(path, model, DIAGNOSE_COLUMNS, work)
+    return _task(path, model, DIAGNOSE_COLUMNS, work, arm)
 
 
 def improve_file(path: str, report_dir: str | None, model_out: str, add: Sequence[str],
-                 model: str | None = None) -> dict[str, Any]:
+                 model: str | None = None, arm: str | None = None) -> dict[str, Any]:
     """``mrm-cosim improve --add ... --save-model`` of one file (on a worker); never raises
     for a bad file.
 
@@ -186,11 +196,13 @@ def improve_file(path: str, report_dir: str | None, model_out: str, add: Sequenc
     report_dir
         Folder for ``improve.json`` and the report (None: neither).
     model_out
-        Where the fitted model file is written.
+        Where the fitted model file is written (an arm file with ``arm``).
     add
         Effects to add and fit (names of :data:`mrm_cosim.params.EFFECT_NAMES`).
     model
         Model file to start from, or None for the reference arm.
+    arm
+        Arm file to start from (docs/arm_file.md), instead of ``model``.
 
     Returns
     -------
@@ -198,19 +210,19 @@ def improve_file(path: str, report_dir: str | None, model_out: str, add: Sequenc
         A row of the fleet table (:data:`IMPROVE_COLUMNS`); ``parameters`` as ``name=value``
         joined by ``;``.
     """
-    def work(row: dict[str, Any], data, arm, eff) -> None:
-        from mrm_cosim.diagnosis.improve import fit_model, save_model
+    def work(row: dict[str, Any], data, model_arm, eff) -> None:
+        from mrm_cosim.diagnosis.improve import fit_model, save_improved
 
-        imp = fit_model(data, list(add), arm, eff)
+        imp = fit_model(data, list(add), model_arm, eff)
         row.update(effects="+".join(imp.effects), error_before=imp.error_before,
                    error_after=imp.error_after, reduction=imp.reduction,
                    parameters=";".join(f"{k}={v:.6g}" for k, v in imp.parameters.items()))
-        row["model"] = str(save_model(model_out, imp.arm, imp.model_effects))
+        row["model"] = str(save_improved(model_out, imp, path, arm))
         if report_dir:
-            _report(row, report_dir, "improve.json", imp.to_dict(), path, data, arm, eff,
+            _report(row, report_dir, "improve.json", imp.to_dict(), path, data, model_arm, eff,
                     improvement=imp)
 
-    return _task(path, model, IMPROVE_COLUMNS, work)
+    return _task(path, model, IMPROVE_COLUMNS, work, arm)
 
 
 @dataclass
@@ -254,7 +266,8 @@ class FleetResult:
 
 
 def run_fleet(patterns: Sequence[str], out: str | Path, *, command: str = "diagnose",
-              add: Sequence[str] = (), model: str | Path | None = None, client=None,
+              add: Sequence[str] = (), model: str | Path | None = None,
+              arm: str | Path | None = None, client=None,
               scheduler: str | None = None, workers: int | None = None, reports: bool = True,
               progress: Callable[[int, int], None] | None = None) -> FleetResult:
     """Run ``diagnose`` or ``improve`` on every file of ``patterns`` on Dask.
@@ -271,6 +284,8 @@ def run_fleet(patterns: Sequence[str], out: str | Path, *, command: str = "diagn
         ``improve``: the effects to add and fit.
     model
         Model file every file is compared with (None: the reference arm).
+    arm
+        Arm file every file is compared with instead (docs/arm_file.md; not with ``model``).
     client, scheduler, workers
         As :meth:`mrm_cosim.sweep.engine.Sweep.run`.
     reports
@@ -282,10 +297,10 @@ def run_fleet(patterns: Sequence[str], out: str | Path, *, command: str = "diagn
     Raises
     ------
     ValueError
-        Unknown command, no effect to add for ``improve``, an unknown effect, or a pattern
-        with no measurement file.
+        Unknown command, no effect to add for ``improve``, an unknown effect, both ``model``
+        and ``arm``, or a pattern with no measurement file.
     mrm_cosim.params.ParameterError
-        The model file is bad (checked before any task starts).
+        The model or arm file is bad (checked before any task starts).
     """
     from distributed import as_completed
 
@@ -300,18 +315,25 @@ def run_fleet(patterns: Sequence[str], out: str | Path, *, command: str = "diagn
         if bad or not add:
             raise ValueError(f"improve: unknown effect(s) {', '.join(bad)}" if bad else
                              "improve: name at least one effect to add")
+    if model is not None and arm is not None:
+        raise ValueError("a model file and an arm file both give the model; give one")
     files = fleet_files(patterns)
     model = str(Path(model).resolve()) if model is not None else None
     load_model_or_reference(model)
+    if arm is not None:
+        from mrm_cosim.arm import load_arm
+
+        arm = str(Path(arm).resolve())
+        load_arm(arm)
     out = Path(out)
     jobs = []
     for f, name in zip(files, _report_names(files), strict=True):
         rep = str((out / "reports" / name).resolve()) if reports else None
         if command == "diagnose":
-            jobs.append((str(f.resolve()), (diagnose_file, rep, model)))
+            jobs.append((str(f.resolve()), (diagnose_file, rep, model, arm)))
         else:
             mod = str((out / "models" / f"{name}.toml").resolve())
-            jobs.append((str(f.resolve()), (improve_file, rep, mod, tuple(add), model)))
+            jobs.append((str(f.resolve()), (improve_file, rep, mod, tuple(add), model, arm)))
     own = client is None
     cluster = None
     if own:
@@ -350,7 +372,7 @@ def run_fleet(patterns: Sequence[str], out: str | Path, *, command: str = "diagn
                for p, _ in jobs]
     table = _write_table(out / "fleet.csv", ordered, columns)
     js = out / "fleet.json"
-    _write_json(js, {"command": command, "model": model, "effects": list(add),
+    _write_json(js, {"command": command, "model": model, "arm": arm, "effects": list(add),
                      "rows": ordered})
     index = _write_index(out / "index.html", command, ordered, columns, out)
     return FleetResult(command, ordered, table, js, index, interrupted)
