@@ -7,7 +7,8 @@ Run: ``.venv/bin/python benchmarks/diagnosis_table.py [--seeds 3] [--duration 60
 ``--arm ARM.toml`` runs it on an N-joint arm of an arm file (docs/arm_file.md), e.g.
 ``--arm mrm_cosim/data/arms/example_3joint.toml``: the hidden effect is on every joint
 (``synth --arm``), the model is the arm file's; issue 13's targets are right effect first
->= 90 % (medium and large) and ``none`` >= 95 % on nominal data.
+>= 90 % (medium and large) and ``none`` >= 95 % on nominal data. With ``--improve`` the right
+and the wrong effect are fitted on every joint of the arm (``improve --arm``).
 """
 
 from __future__ import annotations
@@ -55,8 +56,8 @@ def one(job):
     if do_improve and effect != "none":
         from mrm_cosim.diagnosis.improve import improve
 
-        out["right"] = improve(data, [effect])["reduction"]
-        out["wrong"] = improve(data, [wrong_effect(effect)])["reduction"]
+        out["right"] = improve(data, [effect], arm)["reduction"]
+        out["wrong"] = improve(data, [wrong_effect(effect)], arm)["reduction"]
     return out
 
 
@@ -74,8 +75,6 @@ def main() -> None:
     ap.add_argument("--nominal", type=int, default=None,
                     help="nominal files (seeds 0..NOMINAL-1; default 3 x --seeds)")
     a = ap.parse_args()
-    if a.improve and a.arm:
-        ap.error("--improve is for the 2-DOF reference arm only")
     effects = a.effects.split(",")
     amps = a.amplitudes.split(",")
     n_nominal = a.seeds * 3 if a.nominal is None else a.nominal
