@@ -107,6 +107,7 @@ def test_improve_arm_fits_the_payload_into_the_arm_files_payload(files, tmp_path
     assert re.search(r"^\[payload\]\nm = \S+  # fitted$", out.read_text(), re.M)
     page = (tmp_path / "rep" / "index.html").read_text()
     assert "link_3" in page and "Adding payload cut the held-out error" in page
+    assert "model: the 3-joint arm file (payload 0.05 kg)" in page  # the model it started from
 
 
 def test_an_arm_file_written_from_an_arm_reads_back_as_that_arm(tmp_path):

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mrm_cosim.arm import Arm
 from mrm_cosim.diagnosis.compare import FAIL_THRESHOLD, REVERSAL_SPEED, Analysis
 from mrm_cosim.diagnosis.residuals import channels, modules
 from mrm_cosim.diagnosis.verdict import EVERYWHERE, Findings, Verdict, verdict
@@ -454,7 +455,8 @@ def render_html(f: Findings, data: dict[str, np.ndarray] | None = None) -> str:
              f"<title>mrm-cosim report: {_e(f.source)}</title><style>{_CSS}</style></head><body>",
              f"<h1>Model vs measurement: {_e(f.source)}</h1>",
              f"<p>{res['duration_s']:.3g} s at {1 / res['sample_period_s']:.4g} Hz; model: "
-             f"reference arm (payload {res['model']['m_p']:g} kg)"
+             + (f"the {an.sig.n}-joint arm file" if isinstance(an.arm, Arm) else "reference arm")
+             + f" (payload {res['model']['m_p']:g} kg)"
              + (f" with {_e(', '.join(res['model']['effects']))}" if res["model"]["effects"]
                 else "") + ". Residuals are in noise levels: 1 is what sensor noise alone "
              "gives.</p>",
