@@ -35,8 +35,9 @@ Per arm (default: ``example_3joint.toml``, ``example_6joint.toml`` and the 6-joi
 Variants (``--effects``): ``off`` is the arm file as it is (the nominal model, friction on);
 ``on`` switches on, on every joint, the effects the reference implements: ``coulomb_viscous``,
 ``stribeck``, ``position_friction``, ``kinematic_error``, ``cogging``, ``stiffness``,
-``inertia``, ``torque_constant`` and ``payload`` (not ``hysteresis``: its state is not an FMU
-input; not ``backlash`` or ``friction_drift``: see ``--effects drift,backlash``).
+``inertia``, ``torque_constant`` and ``payload``, and sets the module's kinematic-error phase
+``phi_ke = 0.7`` (0 in the files). Not ``hysteresis`` (its state is not an FMU input); the
+variants ``drift`` (``friction_drift``) and ``backlash`` are separate.
 
 Prints per arm and variant the worst errors over all windows (``q``, ``tau_f``, also ``theta``
 and ``q_dot``) and the window where each was reached, against the targets. ``--check-ref``
@@ -94,6 +95,7 @@ def with_effects(arm, variant: str):
             e["pf_A"] *= j.f_c
             e["ke_A"] *= j.A_ke if j.A_ke > 0 else 8e-5
             e["cog_A"] *= j.tau_max
+            e["phi_ke"] = 0.7  # a module field, 0 in the arm files: checks the phase's sign
         else:
             e = EXTRA[variant]
         joints.append(j.replace(**e))

@@ -132,9 +132,9 @@ def _commands(ref: IndependentChain, q, freq: float = 7.0, frac: float = 0.3) ->
 @pytest.mark.parametrize("case", ["rest", "reversing", "effects"])
 def test_three_joint_windows_match_the_independent_plant(case):
     arm = load_arm(ARMS / "example_3joint.toml")
-    if case == "effects":
+    if case == "effects":  # with a kinematic-error phase (a module field, 0 in the files)
         arm = arm.replace(m_p=0.15, joints=tuple(j.replace(
-            fc_delta=0.3 * j.f_c, strib_f=0.5 * j.f_s, pf_A=0.2 * j.f_c, ke_A=4e-5,
+            phi_ke=0.7, fc_delta=0.3 * j.f_c, strib_f=0.5 * j.f_s, pf_A=0.2 * j.f_c, ke_A=4e-5,
             cog_A=0.02 * j.tau_max, stiff_scale=1.15, motor_inertia_scale=0.9,
             kt_scale=0.95) for j in arm.joints))
     ref = IndependentChain(arm)
