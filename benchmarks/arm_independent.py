@@ -17,11 +17,11 @@ Per arm (default: ``example_3joint.toml``, ``example_6joint.toml`` and the 6-joi
 ``benchmarks/arm_plant_speed.py``, each from modules of two or three sizes):
 
 1. **Lead-in.** The reference runs ``--lead`` seconds from rest (hanging) under a joint-level
-   closed loop of the paper's structure on its true state (motor torque = the flexspline torque
-   over gamma + its friction + ``I_m gamma`` times a PD acceleration on the link error), on
+   closed loop on its true state (a PD on each motor angle plus a model feedforward,
+   :func:`controller`), on
    desired sinusoids of different frequencies per joint, ramped in, so the joints start, speed
    up and reverse; the commands are recorded. The lead-in runs at
-   ``rtol`` 1e-7 (it only has to be *a* trajectory of the reference).
+   ``rtol`` 1e-6 (it only has to be *a* trajectory of the reference).
 2. **Instants.** ``t = 0`` (at rest) and, spread over the run, instants where a motor speed
    crosses zero (a joint reversing, friction in its steep ``tanh`` region), the fastest and the
    most loaded instant, up to ``--windows`` in all.
@@ -123,15 +123,29 @@ def start_values(base, arm, x: np.ndarray) -> dict[str, float]:
 
 
 def controller(ref: IndependentChain, seed: int):
-    """The lead-in's joint-level loop on the true state (the paper's structure, section 7.1 of
-    docs/model.md: torque feedback, friction, inertia times a PD acceleration) and its desired
-    trajectories ``A_i s(t) sin(2 pi f_i t)``, ``s`` a half-cosine ramp over ``T_RAMP`` (the
-    reference starts with zero speed and acceleration: no jerk to ring the drives)."""
+    """The lead-in's joint-level loop: a PD on each motor angle plus a model feedforward.
+
+    Per joint, in joint units (``y = theta / gamma``), the motor torque is
+
+        gamma tau = tau_ff + I_m gamma^2 (y_d'' + 2 lam (y_d' - y') + lam^2 (y_d - y))
+                    + gamma f(gamma q_d')
+
+    with ``tau_ff`` the link torques of the desired motion (the reference's Newton-Euler at
+    ``q_d, q_d', q_d''``), ``y_d = q_d + phi(tau_ff)`` the motor angle that twists the drive by
+    that load, and the friction at the desired speed. Only the motor angle is fed back
+    (collocated): a PD there with a feedforward is stable with the flexible drives, whereas the
+    same PD on the link angle, or a feedback of the drive torque, rang the 6-joint arm up. The
+    desired trajectories are ``A_i s(t) sin(2 pi f_i t)``, ``s`` a half-cosine ramp over
+    ``t_ramp`` (zero speed and acceleration at the start: no jerk to ring the drives).
+    """
     n = ref.n
     rng = np.random.default_rng(seed)
-    amp = 0.4 * 0.8 ** np.arange(n) * rng.uniform(0.7, 1.3, n)
-    w = 2 * np.pi * rng.uniform(0.5, 1.2, n)
-    lam, t_ramp = 20.0, 0.2
+    # about the paper's reference (0.5 rad, 0.5 Hz), which the example arms' modules are
+    # sized for (docs/arm_file.md); distinct frequencies, so the joints reverse apart
+    amp = 0.25 * 0.85 ** np.arange(n) * rng.uniform(0.8, 1.2, n)
+    w = 2 * np.pi * rng.uniform(0.4, 0.9, n)
+    lam, t_ramp = 30.0, 0.5
+    j_r = ref.I_m * ref.gamma ** 2
 
     def law(t, x, tau_f):
         if t < t_ramp:
@@ -144,10 +158,11 @@ def controller(ref: IndependentChain, seed: int):
         qd = amp * s * sn
         vd = amp * (sd * sn + s * w * cs)
         ad = amp * (sdd * sn + 2 * sd * w * cs - s * w * w * sn)
-        e, ed = x[:n] - qd, x[2 * n:3 * n] - vd
-        a = ad - 2 * lam * ed - lam * lam * e
-        fr = np.array([ref.friction(j, x[3 * n + j], x[j], t) for j in range(n)])
-        return tau_f / ref.gamma + fr + ref.I_m * ref.gamma * a
+        tau_ff = ref.rnea(qd, vd, ad)
+        yd = qd + np.array([ref.compliance(j, tau_ff[j]) for j in range(n)])
+        e, ed = x[n:2 * n] / ref.gamma - yd, x[3 * n:] / ref.gamma - vd
+        fr = np.array([ref.friction(j, ref.gamma[j] * vd[j], qd[j], t) for j in range(n)])
+        return (tau_ff + j_r * (ad - 2 * lam * ed - lam * lam * e)) / ref.gamma + fr
 
     return law
 
@@ -248,7 +263,7 @@ def run_arm(label: str, path: Path, a, fmu_dir: Path) -> None:
         h = arm.h_s
         k_lead = int(round(a.lead / h))
         t = time.perf_counter()
-        xs, tfs, cmds = ref.run(np.zeros(4 * n), np.zeros((k_lead, n)), rtol=1e-7,
+        xs, tfs, cmds = ref.run(np.zeros(4 * n), np.zeros((k_lead, n)), rtol=1e-6,
                                 controller=controller(ref, a.seed))
         t_lead = time.perf_counter() - t
         ks = instants(xs, tfs, n, a.windows)
