@@ -4,6 +4,7 @@ Run (from a checkout, with its package on ``PYTHONPATH``)::
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/arm_independent.py [--arm FILE|bench6 ...]
         [--lead 1.0] [--windows 6] [--effects off,on] [--core] [--check-ref]
+        [--cache DIR]
 
 Target (issue 13): from the true state of an independent implementation at some instant, the
 plant FMU built with ``mrm-cosim build --arm ARM.toml`` and fed that implementation's
@@ -41,8 +42,8 @@ variants ``drift`` (``friction_drift``) and ``backlash`` are separate.
 
 Prints per arm and variant the worst errors over all windows (``q``, ``tau_f``, also ``theta``
 and ``q_dot``) and the window where each was reached, against the targets. ``--check-ref``
-reruns the first moving window at ``rtol`` 1e-12 and prints the reference's own change (its
-error bar). Prints, never fails. On 2 shared cores a default run takes a few minutes.
+reruns the window of the worst ``|q|`` at ``rtol`` 1e-12 and prints the reference's own change
+(its error bar). Prints, never fails. On 2 shared cores a default run takes a few minutes.
 """
 
 from __future__ import annotations
@@ -247,6 +248,23 @@ def core_window(arm, start: dict[str, float], cmds: np.ndarray, h: float,
     return np.array(rows)
 
 
+def lead_in(ref: IndependentChain, label: str, variant: str, k_lead: int, a):
+    """The reference's closed-loop lead-in (states, torques, commands), from ``--cache`` when
+    it holds this arm's, variant's, length's and seed's (it depends on the reference only)."""
+    f = None
+    if a.cache:
+        f = Path(a.cache) / f"{label}_{variant}_{k_lead}_{a.seed}.npz"
+        if f.is_file():
+            z = np.load(f)
+            return z["xs"], z["tfs"], z["cmds"]
+    xs, tfs, cmds = ref.run(np.zeros(4 * ref.n), np.zeros((k_lead, ref.n)), rtol=1e-6,
+                            controller=controller(ref, a.seed))
+    if f is not None:
+        f.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(f, xs=xs, tfs=tfs, cmds=cmds)
+    return xs, tfs, cmds
+
+
 def run_arm(label: str, path: Path, a, fmu_dir: Path) -> None:
     base = load_arm(path)
     n = base.n
@@ -263,22 +281,19 @@ def run_arm(label: str, path: Path, a, fmu_dir: Path) -> None:
         h = arm.h_s
         k_lead = int(round(a.lead / h))
         t = time.perf_counter()
-        xs, tfs, cmds = ref.run(np.zeros(4 * n), np.zeros((k_lead, n)), rtol=1e-6,
-                                controller=controller(ref, a.seed))
+        xs, tfs, cmds = lead_in(ref, label, variant, k_lead, a)
         t_lead = time.perf_counter() - t
         ks = instants(xs, tfs, n, a.windows)
         worst = {"q": (0.0, None), "theta": (0.0, None), "q_dot": (0.0, None),
                  "tau_f": (0.0, None)}
         t = time.perf_counter()
-        ref_err = None
+        ref_err, windows = None, {}
         for k0 in ks:
             x0 = xs[k0]
             c = cmds[k0:k0 + WINDOW]
             t0 = k0 * h  # the FMU starts at the window's time (matters for friction_drift only)
             rx, rt, _ = IndependentChain(arm).run(x0, c, t0=k0 * h, rtol=a.rtol)
-            if a.check_ref and ref_err is None and k0 > 0:
-                fx, ft, _ = IndependentChain(arm).run(x0, c, t0=k0 * h, rtol=a.rtol * 0.1)
-                ref_err = (np.abs(fx[:, :n] - rx[:, :n]).max(), np.abs(ft - rt).max())
+            windows[k0] = (rx, rt)
             sv = start_values(base, arm, x0)
             got = (core_window(arm, sv, c, h, t0) if a.core else
                    runner.window(n, sv, c, h, t0))
@@ -288,8 +303,14 @@ def run_arm(label: str, path: Path, a, fmu_dir: Path) -> None:
                 e = float(err[:, i * n:(i + 1) * n].max())
                 if e > worst[key][0]:
                     j = int(np.argmax(err[:, i * n:(i + 1) * n].max(axis=0))) + 1
-                    worst[key] = (e, f"t0 = {k0 * h:.3f} s, joint {j}")
+                    worst[key] = (e, f"t0 = {k0 * h:.3f} s, joint {j}", k0)
         t_win = time.perf_counter() - t
+        if a.check_ref:  # the window of the worst |q|, again at a tenth of the tolerance
+            k0 = worst["q"][2] if worst["q"][1] else ks[-1]
+            rx, rt = windows[k0]
+            fx, ft, _ = IndependentChain(arm).run(xs[k0], cmds[k0:k0 + WINDOW], t0=k0 * h,
+                                                  rtol=a.rtol * 0.1)
+            ref_err = (k0 * h, np.abs(fx[:, :n] - rx[:, :n]).max(), np.abs(ft - rt).max())
         span = np.abs(xs[:, 2 * n:3 * n]).max()
         print(f"  {label}, effects {variant}: {len(ks)} windows at t0 = "
               f"{', '.join(f'{k * h:.3f}' for k in ks)} s (lead-in {a.lead} s, max |q_dot| "
@@ -297,13 +318,14 @@ def run_arm(label: str, path: Path, a, fmu_dir: Path) -> None:
               f"{t_lead:.0f} s + {t_win:.0f} s)")
         for key, unit, target in (("q", "rad", Q_TARGET), ("tau_f", "Nm", TAU_TARGET),
                                   ("theta", "rad", None), ("q_dot", "rad/s", None)):
-            e, where = worst[key]
+            e, where = worst[key][:2]
             verdict = "" if target is None else (
                 f"  target {target:g}: {'OK' if e <= target else 'MISSED'}")
             print(f"    worst |{key}| error {e:.3g} {unit} ({where}){verdict}")
         if ref_err is not None:
-            print(f"    reference self-check (rtol {a.rtol:g} vs {a.rtol * 0.1:g}): "
-                  f"|q| {ref_err[0]:.2g} rad, |tau_f| {ref_err[1]:.2g} Nm")
+            print(f"    reference self-check on the window at t0 = {ref_err[0]:.3f} s (rtol "
+                  f"{a.rtol:g} vs {a.rtol * 0.1:g}): |q| {ref_err[1]:.2g} rad, |tau_f| "
+                  f"{ref_err[2]:.2g} Nm")
         sys.stdout.flush()
 
 
@@ -319,6 +341,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="seed of the desired trajectories")
     ap.add_argument("--core", action="store_true",
                     help="run ArmStepper in process instead of the built FMU")
+    ap.add_argument("--cache", help="folder to keep the reference lead-ins in (reused when "
+                    "present: a rerun, e.g. on another worktree, skips them)")
     ap.add_argument("--check-ref", action="store_true",
                     help="rerun one window at rtol/10: the reference's own error")
     a = ap.parse_args()
