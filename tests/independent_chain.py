@@ -84,6 +84,9 @@ class IndependentChain:
                      "drift_a", "drift_tau", "kt_scale"):
             setattr(self, name, col(J, name))
         self.g = float(arm.g)
+        # rotor i's angular-velocity Jacobian over (q, theta): its housing turns with link
+        # i-1 (the q_k, k < i), the rotor relative to it (theta_i)
+        self._j_rotor = np.hstack([np.tri(n, n, -1), np.eye(n)])
         # last root per joint: the start of the next bracket
         self._guess = [0.0] * n
         self.h_s = float(arm.h_s)
@@ -126,8 +129,7 @@ class IndependentChain:
         on = (np.arange(n)[None, :] <= link[:, None]).astype(float)   # body b moves with k
         r = pos[:, None, :] - origins[None, :n, :]                     # (bodies, k, 2)
         jx, jy = -r[..., 1] * on, r[..., 0] * on                       # z x r, per column k
-        return (np.einsum("b,bk,bl->kl", mass, jx, jx) + np.einsum("b,bk,bl->kl", mass, jy, jy)
-                + np.einsum("b,bk,bl->kl", inertia, on, on))
+        return (mass * jx.T) @ jx + (mass * jy.T) @ jy + (inertia * on.T) @ on
 
     def rnea(self, q: np.ndarray, q_dot: np.ndarray, q_ddot: np.ndarray,
              g: float | None = None) -> np.ndarray:
@@ -184,12 +186,7 @@ class IndependentChain:
         n = self.n
         A = np.zeros((2 * n, 2 * n))
         A[:n, :n] = self.link_mass_matrix(q)
-        for i in range(n):
-            Jr = np.zeros(2 * n)
-            Jr[:i] = 1.0           # the housing turns with link i-1
-            Jr[n + i] = 1.0        # the rotor relative to it
-            A += self.I_m[i] * np.outer(Jr, Jr)
-        return A
+        return A + (self.I_m * self._j_rotor.T) @ self._j_rotor
 
     # --- harmonic drive (docs/model.md section 2, effects) ---------------------------------
     def kinematic_error(self, j: int, theta: float) -> tuple[float, float]:
