@@ -162,3 +162,53 @@ def test_six_joint_window_matches_the_independent_plant():
     assert moved > 1e-3
     assert eq <= Q_TOL, eq
     assert et <= TAU_TOL, et
+
+
+# --- a window the default plant misses (benchmarks/arm_independent.py, bench_6joint) ---------
+BENCH6 = Path(__file__).resolve().parent / "data" / "bench6_window.json"
+BENCH6_SAMPLES = 30  # the error passes 2e-6 rad at sample ~20
+
+
+@pytest.fixture(scope="module")
+def bench6(tmp_path_factory):
+    """The stored state and commands, and the reference's run from there."""
+    import json
+
+    doc = json.loads(BENCH6.read_text())
+    f = tmp_path_factory.mktemp("bench6") / "bench_6joint.toml"
+    f.write_text(doc["arm_toml"])
+    arm = load_arm(f)
+    x0 = np.array(doc["x0"])
+    cmds = np.array(doc["tau_cmd"])[:BENCH6_SAMPLES]
+    xs, tfs, _ = IndependentChain(arm).run(x0, cmds, t0=doc["t0"], rtol=1e-10)
+    return arm, x0, cmds, xs, tfs
+
+
+def _stepper_errors(arm, x0, cmds, xs, tfs, **integrator):
+    n = arm.n
+    start = {f"{s}_{i + 1}": x0[b * n + i] for b, s in enumerate(("q0", "theta0", "q_dot0",
+                                                                  "theta_dot0"))
+             for i in range(n)}
+    st = ArmStepper.from_values({**start, **integrator}, arm)
+    eq = et = 0.0
+    for k, c in enumerate(cmds):
+        assert st.advance(c, k * arm.h_s, arm.h_s) is None
+        eq = max(eq, np.abs(st.x[:n] - xs[k + 1, :n]).max())
+        et = max(et, np.abs(st.tau_f - tfs[k + 1]).max())
+    return eq, et
+
+
+def test_bench6_window_the_refined_plant_converges_to_the_reference(bench6):
+    """The reference is right on this window: the plant's own RK4 at 100 sub-steps everywhere
+    meets the bounds (measured: 1.0e-6 rad at 40 sub-steps, 6e-10 rad at 200 over 50 ms)."""
+    eq, et = _stepper_errors(*bench6, n_sub=100, n_coarse=0)
+    assert eq <= Q_TOL and et <= TAU_TOL, (eq, et)
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="issue 13 target missed by the default integrator (n_sub 10, "
+                   "n_coarse 3): 1.6e-5 rad on joint 6 over 30 ms, the wrist motor reversing "
+                   "within samples; remove this mark once it passes")
+def test_bench6_window_the_default_plant_meets_the_bounds(bench6):
+    eq, et = _stepper_errors(*bench6)
+    assert eq <= Q_TOL and et <= TAU_TOL, (eq, et)
