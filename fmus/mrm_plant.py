@@ -48,10 +48,11 @@ class MRMPlant(MrmSlave):
 
     def start(self):
         values = {n: getattr(self, n) for n in self._params}
+        t0 = getattr(self, "_mrm_start_time", 0.0)  # fmi2SetupExperiment's start time
         if self._arm is None:
-            self._core = PlantStepper.from_values(values)
+            self._core = PlantStepper.from_values(values, t0)
         else:
-            self._core = ArmStepper.from_values(values, self._arm)
+            self._core = ArmStepper.from_values(values, self._arm, t0)
         self._out = self._core.out
         self._core.warm_up()
 

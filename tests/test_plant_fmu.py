@@ -183,3 +183,27 @@ def test_loads_and_steps_in_libcosim(plant_fmu):
     for k in range(100):
         core.advance(0.04, 0.0, k * 1e-3, 1e-3)
     assert got["q_1"] == pytest.approx(core.outputs()["q_1"], abs=1e-12)
+
+
+def test_clock_starts_at_the_experiment_start_time(plant_fmu):
+    """fmi2SetupExperiment's start time is the model's time: a window started at t0 with the
+    time-dependent friction_drift effect on is the in-process core started at t0 (a harness
+    that restarts the plant from a true state mid-run), not the run from 0."""
+    start = {"drift_a_1": 0.8, "drift_tau_1": 0.3, "q0_1": 0.2, "theta0_1": 20.0}
+    t0, k = 0.4, 60
+    r = fmpy.simulate_fmu(plant_fmu, start_time=t0, stop_time=t0 + k * 1e-3, step_size=1e-3,
+                          output_interval=1e-3, start_values=start, output=["q_1"])
+    values = {"drift_a_1": 0.8, "drift_tau_1": 0.3, "q0_1": 0.2, "theta0_1": 20.0}
+
+    def run(t_start):
+        core = PlantStepper.from_values(values, t_start)
+        q = []
+        for i in range(k):
+            assert core.advance(0.0, 0.0, t_start + i * 1e-3, 1e-3) is None
+            q.append(core.outputs()["q_1"])
+        return np.array(q)
+
+    at_t0, at_zero = run(t0), run(0.0)
+    assert np.abs(r["q_1"][1:k + 1] - at_t0).max() < 1e-12
+    # the drift differs between t = 0 and t0, so the two runs must part
+    assert np.abs(at_t0 - at_zero).max() > 1e-6

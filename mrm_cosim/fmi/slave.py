@@ -536,7 +536,12 @@ class MrmSlave(FaultHandling, Fmi2Slave, metaclass=_DefinedOnce):
         return self._get(Fmi2Slave.get_string, "String", vrs, "")
 
     def setup_experiment(self, start_time, stop_time, tolerance):
-        pass
+        # the model's clock starts at the host's start time (what time-dependent terms, e.g.
+        # the friction_drift effect, see); read by start()
+        try:
+            self._mrm_start_time = float(start_time)
+        except (TypeError, ValueError):
+            self._mrm_start_time = 0.0
 
     def enter_initialization_mode(self):
         pass

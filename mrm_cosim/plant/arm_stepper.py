@@ -248,9 +248,9 @@ class ArmStepper:
                 + PLANT_INT_PARAMS)
 
     @classmethod
-    def from_values(cls, values: dict[str, Any], arm: Arm) -> ArmStepper:
-        """Build from FMU parameter values over ``arm`` (the defaults); ParameterError lists
-        the bad ones."""
+    def from_values(cls, values: dict[str, Any], arm: Arm, t0: float = 0.0) -> ArmStepper:
+        """Build from FMU parameter values over ``arm`` (the defaults), the clock at ``t0``;
+        ParameterError lists the bad ones."""
         bad = [f"parameter {k} = {v!r} is not a finite number" for k, v in values.items()
                if not math.isfinite(float(v))]
         if bad:
@@ -267,7 +267,7 @@ class ArmStepper:
         th0 = np.array([float(values.get(f"theta0_{i}", 0.0)) for i in range(1, n + 1)])
         thd0 = np.array([float(values.get(f"theta_dot0_{i}", 0.0)) for i in range(1, n + 1)])
         x0 = chain.initial_state(n, q0, qd0, th0, thd0, g)
-        return cls(a, x0, int(values.get("n_sub", N_SUB)),
+        return cls(a, x0, int(values.get("n_sub", N_SUB)), t0=t0,
                    n_coarse=int(values.get("n_coarse", N_COARSE)))
 
     def advance(self, tau_cmd, t: float, h: float) -> str | None:

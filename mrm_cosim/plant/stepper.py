@@ -200,9 +200,9 @@ class PlantStepper:
         return PLANT_INPUTS + PLANT_OUTPUTS + params + PLANT_STATE_PARAMS + PLANT_INT_PARAMS
 
     @classmethod
-    def from_values(cls, values: dict[str, Any]) -> PlantStepper:
-        """Build from a flat name -> value mapping (FMU parameters); ParameterError names the
-        first bad one."""
+    def from_values(cls, values: dict[str, Any], t0: float = 0.0) -> PlantStepper:
+        """Build from a flat name -> value mapping (FMU parameters), the clock at ``t0``;
+        ParameterError names the first bad one."""
         for k, v in values.items():
             if not math.isfinite(float(v)):
                 raise ParameterError(f"parameter {k} = {v!r} is not a finite number")
@@ -215,7 +215,7 @@ class PlantStepper:
             theta_dot0=(values.get("theta_dot0_1", 0.0), values.get("theta_dot0_2", 0.0)),
             gamma=arm.gamma,
         )
-        return cls(arm, eff, x0, int(values.get("n_sub", N_SUB)),
+        return cls(arm, eff, x0, int(values.get("n_sub", N_SUB)), t0=t0,
                    n_coarse=int(values.get("n_coarse", N_COARSE)))
 
     def advance(self, tau_cmd_1: float, tau_cmd_2: float, t: float, h: float) -> str | None:
