@@ -44,9 +44,14 @@ SIX = [BIG, BIG, MID, MID, WRIST, WRIST]
 # --- today's plant --------------------------------------------------------------------------
 @pytest.mark.parametrize("case", ["nominal", "effects", "backlash"])
 def test_reference_arm_equals_the_stored_run_of_todays_2dof_plant(case):
-    """Closed-loop runs of the 2-DOF kernels, stored (tests/data/README.md): every state
+    """Closed-loop runs of the 2-DOF kernels, stored (tests/data/README.md) before the
+    integrators gained the after-the-fact reversal check (``chain.step_ws``): every state
     component within 1e-12 (SI units), relative to its range where that exceeds 1 (|x| peaks:
-    0.4 rad, 40 rad, 2.6 rad/s, 260 rad/s, 0.1 N.m).
+    0.4 rad, 40 rad, 2.6 rad/s, 260 rad/s, 0.1 N.m), except where that check redoes a
+    sample: in ``nominal`` a motor reverses unflagged, and the redone samples move the run by
+    the integrator's error (4.1e-8 of the motor speeds' 260 rad/s scale, 1.2e-11 rad
+    measured), held to 2e-6 like ``effects``. The chain's equality with the 2-DOF kernels as
+    they are now is :func:`test_reference_arm_equals_todays_2dof_kernels` (1e-12).
 
     ``effects`` differs per joint in its friction, so its friction floors differ: the chain
     takes only the floors of the joints near zero speed (``chain.step_ws``), the 2-DOF plant the
@@ -68,9 +73,32 @@ def test_reference_arm_equals_the_stored_run_of_todays_2dof_plant(case):
     assert got.shape == stored.shape and np.all(np.isfinite(stored))
     scale = np.maximum(np.abs(stored).max(axis=0), 1.0)
     err = np.abs(got - stored).max(axis=0) / scale
-    assert np.all(err <= (2e-6 if case == "effects" else 1e-12)), err
+    assert np.all(err <= (1e-12 if case == "backlash" else 2e-6)), err
     if case == "effects":  # the Dahl state of joint 1 is on
         assert np.abs(stored[:, 8]).max() > 0.05
+
+
+@pytest.mark.parametrize("case", ["nominal", "backlash"])
+def test_reference_arm_equals_todays_2dof_kernels(case):
+    """The same closed loops through the chain and through ``dynamics`` as they are now:
+    equal to 1e-12 (scaled as above), sample for sample, the redone samples included. (The
+    ``effects`` case differs by design, see above.)"""
+    arm_p, eff, samples = twodof_run.cases()[case]
+    live = twodof_run.today(arm_p, eff, samples)
+    arm = Arm.from_params(arm_p, eff)
+    p = chain.pack(arm)
+    hint, ws, tm = np.zeros(8), chain.work_space(2), np.empty(2)
+
+    def step(t, x, tau):
+        chain.motor_torque_into(tau, p, tm)
+        chain.step_ws(t, x, tm, p, arm.h_s, d2.N_SUB, d2.N_COARSE, hint, ws)
+
+    got = twodof_run.closed_loop(step, np.zeros(10), 2, samples)
+    scale = np.maximum(np.abs(live).max(axis=0), 1.0)
+    assert np.all(np.abs(got - live).max(axis=0) / scale <= 1e-12)
+    if case == "nominal":  # the run has redone samples: it is not the stored one
+        stored = twodof_run.load()[case]
+        assert np.abs(live - stored).max() > 1e-9
 
 
 def test_right_hand_side_with_effects_equals_todays_2dof_plant():

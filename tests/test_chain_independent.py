@@ -205,10 +205,9 @@ def test_bench6_window_the_refined_plant_converges_to_the_reference(bench6):
     assert eq <= Q_TOL and et <= TAU_TOL, (eq, et)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="issue 13 target missed by the default integrator (n_sub 10, "
-                   "n_coarse 3): 1.6e-5 rad on joint 6 over 30 ms, the wrist motor reversing "
-                   "within samples; remove this mark once it passes")
 def test_bench6_window_the_default_plant_meets_the_bounds(bench6):
+    """The stored window (benchmarks/arm_independent.py, t0 = 0.517 s) in which the wrist
+    motor reverses within samples that the start-of-sample test did not flag: 1.6e-5 rad on
+    joint 6 before the integrator's after-the-fact reversal check (chain.step_ws)."""
     eq, et = _stepper_errors(*bench6)
     assert eq <= Q_TOL and et <= TAU_TOL, (eq, et)

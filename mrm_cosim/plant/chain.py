@@ -311,8 +311,9 @@ def rhs(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, dx: np.ndarra
         below += sc[qdd + j]
 
 
-#: rows of :func:`work_space`: k1..k4, the stage state and :func:`rhs`'s scratch
-WS_ROWS = 6
+#: rows of :func:`work_space`: k1..k4, the stage state, :func:`rhs`'s scratch, and the state
+#: and warm start at the start of a sample (:func:`step_ws` redoes a sample from them)
+WS_ROWS = 8
 
 
 @nb.njit(cache=True)
@@ -322,7 +323,8 @@ def ws_cols(n: int) -> int:
 
 
 def work_space(n: int) -> np.ndarray:
-    """Scratch of :func:`step_ws`: rows k1..k4, the stage state and :func:`rhs`'s scratch."""
+    """Scratch of :func:`step_ws`: rows k1..k4, the stage state, :func:`rhs`'s scratch, and the
+    sample's start (state, warm start)."""
     return np.empty((WS_ROWS, ws_cols(n)))
 
 
@@ -496,8 +498,38 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
                               p[o + C_hyst_tau], p[o + C_hyst_k], h)
             if f > m:
                 m = f
+    if not 0 < n_coarse < n_sub:
+        _rk4_loop(t, x, tau_m, p, h, m, hint, ws)
+        return m
+    # The reversal test above extrapolates each motor's speed from its rate at the sample's
+    # start; a fast mode (a light distal link's spring) can turn the rate within the sample,
+    # so a motor may reverse unflagged and cross its friction's steep tanh with too few
+    # sub-steps (1.6e-5 rad against the independent plant, tests/test_chain_independent.py's
+    # stored 6-joint window). So the sample is checked after the fact: a motor whose speed
+    # changed sign over it and whose crossing floor is above the count taken has the sample
+    # redone from its start with that floor (docs/integrator.md, "Reversals found after the
+    # fact"). Samples the test flagged already have it.
+    ns = 5 * n
+    x0 = ws[6]
+    h0 = ws[7]
+    for i in range(ns):
+        x0[i] = x[i]
+    for i in range(4 * n):
+        h0[i] = hint[i]
     _rk4_loop(t, x, tau_m, p, h, m, hint, ws)
-    return m
+    need = m
+    for j in range(n):
+        if x0[3 * n + j] * x[3 * n + j] <= 0.0:
+            need = max(need, n_sub, joint_friction_substeps(p, j, h, LAMBDA_DT_CROSS))
+    if need == m:
+        return m
+    for i in range(ns):
+        x[i] = x0[i]
+    for i in range(4 * n):
+        hint[i] = h0[i]
+    rhs(t, x, tau_m, p, k1, hint, ws[5])
+    _rk4_loop(t, x, tau_m, p, h, need, hint, ws)
+    return need
 
 
 @nb.njit(**HOT)

@@ -189,8 +189,9 @@ def rhs(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, dx: np.ndarra
     dx[7] = fm2 / im2 - q1dd
 
 
-#: rows of the integration work space (:func:`work_space`): k1, k2, k3, k4, stage state
-N_WORK = 5
+#: rows of the integration work space (:func:`work_space`): k1, k2, k3, k4, stage state, and the
+#: state and warm start at the sample's start (:func:`step_ws` may redo a sample from them)
+N_WORK = 7
 
 
 def work_space() -> np.ndarray:
@@ -288,8 +289,33 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
                               p[K.P_hyst_tau_1 + j], p[K.P_hyst_k_1 + j], h)
             if m > n:
                 n = m
+    if not (0 < n_coarse < n_sub and hint.size >= N_HINT):
+        _rk4_loop(t, x, tau_m, p, h, n, hint, ws)
+        return n
+    # the reversal test extrapolates from the sample's start; a motor can still reverse
+    # within the sample unflagged (a fast torsional mode turns its rate): checked after the
+    # fact and the sample redone with the crossing count (docs/integrator.md, "Reversals
+    # found after the fact"; as chain.step_ws)
+    x0 = ws[5]
+    h0 = ws[6]
+    for i in range(N_STATE):
+        x0[i] = x[i]
+    for i in range(N_HINT):
+        h0[i] = hint[i]
     _rk4_loop(t, x, tau_m, p, h, n, hint, ws)
-    return n
+    need = n
+    for j in range(2):
+        if x0[6 + j] * x[6 + j] <= 0.0:
+            need = max(need, n_sub, friction_substeps(p, h, LAMBDA_DT_CROSS))
+    if need == n:
+        return n
+    for i in range(N_STATE):
+        x[i] = x0[i]
+    for i in range(N_HINT):
+        hint[i] = h0[i]
+    rhs(t, x, tau_m, p, k1, hint)
+    _rk4_loop(t, x, tau_m, p, h, need, hint, ws)
+    return need
 
 
 @nb.njit(**HOT)
