@@ -1,0 +1,47 @@
+"""The controller law and the torque estimators reproduce their stored outputs
+(``tests/data/ctrl_est_ref.npz``, made by ``tests/ctrl_est_run.py`` from the plain-Python code
+before the compiled kernels of issue 13) on the stored closed-loop inputs.
+
+Tolerance: every sample within ``TOL`` times the peak of its signal (the kernels may reorder
+floating-point operations; the filters and integrals are contracting, so a rounding difference
+does not grow), the robust branch's ``mode`` sample by sample exactly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from ctrl_est_run import CONTROLLERS, ESTIMATORS, FEEDBACKS, FILE, run_controller, run_estimator
+
+TOL = 1e-9
+
+
+@pytest.fixture(scope="module")
+def ref() -> dict[str, np.ndarray]:
+    with np.load(FILE) as d:
+        return {k: d[k] for k in d.files}
+
+
+def _close(got: np.ndarray, want: np.ndarray, what: str) -> None:
+    err = np.max(np.abs(got - want))
+    scale = np.max(np.abs(want))
+    assert err <= TOL * scale, f"{what}: max error {err:.3g} > {TOL:g} x peak {scale:.3g}"
+
+
+@pytest.mark.parametrize("joint", [1, 2])
+@pytest.mark.parametrize("name", sorted(ESTIMATORS))
+def test_estimator_reproduces_the_stored_run(ref, name, joint):
+    tau_hat, tau_meas, mode = run_estimator(ref, joint, ESTIMATORS[name])
+    _close(tau_hat, ref[f"est_{name}_{joint}"], f"{name} joint {joint} tau_hat")
+    _close(tau_meas, ref[f"tau_meas_{joint}"], f"{name} joint {joint} tau_meas")
+    np.testing.assert_array_equal(mode, ref[f"mode_{name}_{joint}"])
+
+
+@pytest.mark.parametrize("joint", [1, 2])
+@pytest.mark.parametrize("name", sorted(CONTROLLERS))
+def test_controller_reproduces_the_stored_run(ref, name, joint):
+    got = run_controller(ref, joint, CONTROLLERS[name])
+    want = ref[f"ctrl_{name}_{joint}"]
+    assert want.shape[0] == (3 if name in FEEDBACKS else 2)
+    for row, what in zip(want, ("tau_cmd", "r", "q_fb"), strict=False):
+        _close(got[("tau_cmd", "r", "q_fb").index(what)], row, f"{name} joint {joint} {what}")
