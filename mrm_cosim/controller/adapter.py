@@ -68,9 +68,7 @@ class ControllerCore:
         if not (f(u[0]) and f(u[1]) and f(u[2]) and f(u[3]) and f(u[4]) and f(u[5])):
             return f"an input of the controller is not finite at t = {t:.6g} s: {u}"
         c = self.ctrl
-        for _ in range(self._n):
-            tau = c.step(*u)
-        io.tau_cmd = tau
+        io.tau_cmd = c.step(u[0], u[1], u[2], u[3], u[4], u[5], self._n)
         io.r = c.r
         io.q_fb = c.q_fb
         return None

@@ -1,8 +1,9 @@
 """Decentralized joint controller: the robust law of docs/model.md section 7 and a PD baseline.
 
 One :class:`JointController` per joint, local signals only (its two encoders, its torque
-estimate ``tau_hat``, its desired trajectory). Plain Python floats, no numpy in the hot path: a
-call costs about 10 us (``benchmarks/tracking.py`` prints the median).
+estimate ``tau_hat``, its desired trajectory). The law is one numba kernel (``_law``) on float64
+arrays of parameters and state, called once per :meth:`JointController.step`
+(``benchmarks/tracking.py`` prints the median cost of a call).
 
 The law (paper eqs. (36)-(48), docs/model.md section 7), in motor-shaft Nm::
 
@@ -55,35 +56,197 @@ from __future__ import annotations
 
 import math
 
+import numba as nb
+import numpy as np
+
 from mrm_cosim.controller.params import (
     FEEDBACK_CORRECTED,
     FEEDBACK_LINK,
     KIND_PD,
     ControllerParams,
 )
+from mrm_cosim.plant._jit import HOT
+from mrm_cosim.plant.compliance import phi
 
-_ATAN3 = math.atan(3.0)
+# The law runs in one compiled kernel per call (issue 13: as plain Python floats a sample cost
+# about 10 us, most of the closed loop's controller time). Its parameters and state are float64
+# arrays, laid out by the indices below, so that a call passes two arrays and the six inputs
+# and allocates nothing.
+
+#: parameter array: the fields of ControllerParams the law reads, then derived constants
+_P_FIELDS = (
+    "kind", "feedback", "h", "gamma", "f_c", "f_s", "f_tau", "b", "eps_w", "k_f0", "c_f",
+    "k_w0", "c_w", "A_ke", "phi_ke", "lam", "k_r", "k_i", "m_v", "k_p", "rho_p1", "rho_p2",
+    "rho_p3", "rho_p4", "eps_p1", "eps_p2", "eps_p3", "eps_p4", "rho_f", "eps_f", "k2", "k2i",
+    "rho_D1", "rho_D2", "eps_D1", "eps_D2", "tau_max",
+)
+(P_KIND, P_FEEDBACK, P_H, P_GAMMA, P_F_C, P_F_S, P_F_TAU, P_B, P_EPS_W, P_K_F0, P_C_F,
+ P_K_W0, P_C_W, P_A_KE, P_PHI_KE, P_LAM, P_K_R, P_K_I, P_M_V, P_K_P, P_RHO_P1, P_RHO_P2,
+ P_RHO_P3, P_RHO_P4, P_EPS_P1, P_EPS_P2, P_EPS_P3, P_EPS_P4, P_RHO_F, P_EPS_F, P_K2, P_K2I,
+ P_RHO_D1, P_RHO_D2, P_EPS_D1, P_EPS_D2, P_TAU_MAX) = range(len(_P_FIELDS))
+# derived: the filters' coefficients, I_m gamma, the number of lower joints, the PD gains and
+# the clamps of the integrals (adapt_max over each integral's gain, 0 when the gain is 0)
+(P_A_TAU, P_A_V, P_A_A, P_J, P_NL, P_KD, P_KP, P_IP_MAX, P_IC_MAX, P_IR_MAX) = range(
+    len(_P_FIELDS), len(_P_FIELDS) + 10)
+_N_P = len(_P_FIELDS) + 10
+
+#: state array: filters, integrals (ip: one per element of Y, (43)), then the last sample's
+#: internal signals (the attributes of JointController)
+(S_FIRST, S_Q_PREV, S_TH_PREV, S_V, S_WF, S_IP, _S_IP1, _S_IP2, _S_IP3, S_IC, S_IR, S_ACC,
+ S_W_PREV, S_E, S_E_DOT, S_R, S_W, S_Q_FB, S_TAU_LP, S_TAU_CMD) = range(20)
+_N_S = 20
 
 
-def phi(tau: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float) -> float:
-    """Link-side torsion of a transmitted torque, docs/model.md section 2 / paper eq. (12).
+def _param_array(p: ControllerParams) -> np.ndarray:
+    """The kernel's parameter array of validated parameters ``p`` (layout ``P_*``)."""
+    a = np.empty(_N_P)
+    for i, name in enumerate(_P_FIELDS):
+        a[i] = float(getattr(p, name))
+    j = p.I_m * p.gamma
+    nl = p.joint - 1
+    k = p.k_r + nl * p.k2
+    a[P_A_TAU] = -math.expm1(-2.0 * math.pi * p.f_tau_lp * p.h)
+    a[P_A_V] = -math.expm1(-2.0 * math.pi * p.f_v * p.h)
+    a[P_A_A] = -math.expm1(-2.0 * math.pi * p.f_a * p.h)
+    a[P_J] = j
+    a[P_NL] = nl
+    a[P_KD] = 2.0 * j * p.lam + k
+    a[P_KP] = j * p.lam * p.lam + p.lam * k
+    a[P_IP_MAX] = p.adapt_max / p.k_p if p.k_p > 0.0 else 0.0
+    a[P_IC_MAX] = p.adapt_max / p.k2i if p.k2i > 0.0 else 0.0
+    a[P_IR_MAX] = p.adapt_max / p.k_i if p.k_i > 0.0 else 0.0
+    return a
 
-    Plain-Python copy of :func:`mrm_cosim.plant.compliance.phi` (no numba in the controller);
-    ``tests/test_controller.py`` checks that both agree.
-    """
-    a = abs(tau)
-    tau_l = 3.0 / c_f
-    if a <= tau_l:
-        pf = math.atan(c_f * a) / (c_f * k_f0)
-    else:
-        pf = _ATAN3 / (c_f * k_f0) + (a - tau_l) / (10.0 * k_f0)
-    pw = -math.expm1(-c_w * a / gamma) / (c_w * k_w0)
-    v = pf + pw / gamma
-    return v if tau >= 0.0 else -v
 
-
+@nb.njit(**HOT)
 def _sat(x: float) -> float:
     return 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
+
+
+@nb.njit(**HOT)
+def _clip(x: float, lim: float) -> float:
+    return lim if x > lim else (-lim if x < -lim else x)
+
+
+@nb.njit(**HOT)
+def _fed_back(p: np.ndarray, theta_meas: float, q_meas: float, tau_lp: float) -> float:
+    """The fed-back joint angle of ``p[P_FEEDBACK]`` (module doc)."""
+    fb = int(p[P_FEEDBACK])
+    if fb == FEEDBACK_LINK:
+        return q_meas
+    g = p[P_GAMMA]
+    q = theta_meas / g
+    if fb == FEEDBACK_CORRECTED:
+        q += p[P_A_KE] * math.sin(2.0 * theta_meas + p[P_PHI_KE])
+        q -= phi(tau_lp, g, p[P_K_F0], p[P_C_F], p[P_K_W0], p[P_C_W])
+    return q
+
+
+@nb.njit(**HOT)
+def _friction(p: np.ndarray, w: float) -> float:
+    """Nominal friction ``f_hat(w)``, docs/model.md section 3 (motor shaft, Nm)."""
+    ex = math.exp(-p[P_F_TAU] * w * w)
+    return (p[P_F_C] + p[P_F_S] * ex) * math.tanh(w / p[P_EPS_W]) + p[P_B] * w
+
+
+@nb.njit(**HOT)
+def _law(
+    p: np.ndarray,
+    s: np.ndarray,
+    n: int,
+    theta_meas: float,
+    q_meas: float,
+    tau_hat: float,
+    q_d: float,
+    q_d_dot: float,
+    q_d_ddot: float,
+) -> float:
+    """``n`` samples of the law (module doc) on held inputs; updates the state ``s``, returns
+    the last ``tau_cmd`` (Nm, motor)."""
+    h = p[P_H]
+    gamma = p[P_GAMMA]
+    lam = p[P_LAM]
+    tau = s[S_TAU_CMD]
+    for _ in range(n):
+        if s[S_FIRST] != 0.0:
+            s[S_FIRST] = 0.0
+            s[S_TAU_LP] = tau_hat
+            q = _fed_back(p, theta_meas, q_meas, tau_hat)
+            s[S_Q_PREV] = q
+            s[S_TH_PREV] = theta_meas
+        else:
+            s[S_TAU_LP] += p[P_A_TAU] * (tau_hat - s[S_TAU_LP])
+            q = _fed_back(p, theta_meas, q_meas, s[S_TAU_LP])
+        av = p[P_A_V]
+        s[S_V] += av * ((q - s[S_Q_PREV]) / h - s[S_V])
+        s[S_WF] += av * ((theta_meas - s[S_TH_PREV]) / (h * gamma) - s[S_WF])
+        s[S_Q_PREV] = q
+        s[S_TH_PREV] = theta_meas
+        w = s[S_WF]
+        s[S_ACC] += p[P_A_A] * ((w - s[S_W_PREV]) / h - s[S_ACC])
+        s[S_W_PREV] = w
+        e = q - q_d
+        e_dot = s[S_V] - q_d_dot
+        r = e_dot + lam * e
+        s[S_Q_FB] = q
+        s[S_E] = e
+        s[S_E_DOT] = e_dot
+        s[S_R] = r
+        s[S_W] = w
+
+        if int(p[P_KIND]) == KIND_PD:
+            tau = -p[P_KD] * e_dot - p[P_KP] * e
+        else:
+            a = q_d_ddot - 2.0 * lam * e_dot - lam * lam * e
+            sg = math.tanh(w / p[P_EPS_W])
+            ex = math.exp(-p[P_F_TAU] * w * w)
+            fric = (p[P_F_C] + p[P_F_S] * ex) * sg + p[P_B] * w
+            tau = (s[S_TAU_LP] / gamma + fric + p[P_J] * a - p[P_K_R] * r
+                   - p[P_M_V] * s[S_ACC])
+            if p[P_K_I] > 0.0:
+                s[S_IR] = _clip(s[S_IR] + r * h, p[P_IR_MAX])
+                tau -= p[P_K_I] * s[S_IR]
+            # friction-parameter uncertainty: adaptive PI (43) and robust (44), per element of
+            # Y(w) = [w, sgn(w), exp(-f_tau w^2) sgn(w), -f_s w^2 exp(-f_tau w^2) sgn(w)] (39)
+            kp = p[P_K_P]
+            lim = p[P_IP_MAX]
+            acc = 0.0
+            for k in range(4):
+                if k == 0:
+                    yn = w
+                elif k == 1:
+                    yn = sg
+                elif k == 2:
+                    yn = ex * sg
+                else:
+                    yn = -p[P_F_S] * w * w * ex * sg
+                yr = yn * r
+                u = 0.0
+                if kp > 0.0:
+                    s[S_IP + k] = _clip(s[S_IP + k] + yr * h, lim)
+                    u = -kp * (s[S_IP + k] + yr)
+                rho = p[P_RHO_P1 + k]
+                if rho > 0.0:
+                    u -= rho * _sat(yr / p[P_EPS_P1 + k])
+                acc += yn * u
+            tau += acc
+            # non-parametric uncertainty (42)
+            if p[P_RHO_F] > 0.0:
+                tau -= p[P_RHO_F] * _sat(r / p[P_EPS_F])
+            # coupling of the lower joints (45)-(46), own r only
+            if p[P_NL] > 0.0:
+                s[S_IC] = _clip(s[S_IC] + r * h, p[P_IC_MAX])
+                kr = p[P_K2] * r
+                u = -(p[P_K2I] * s[S_IC] + kr)
+                u -= p[P_RHO_D1] * _sat(kr / p[P_EPS_D1]) + p[P_RHO_D2] * _sat(kr / p[P_EPS_D2])
+                tau += p[P_NL] * u
+        tau = _clip(tau, p[P_TAU_MAX])
+        s[S_TAU_CMD] = tau
+    return tau
+
+
+def _state_attr(i: int, doc: str) -> property:
+    return property(lambda self: self._s.item(i), doc=doc)
 
 
 class JointController:
@@ -98,81 +261,39 @@ class JointController:
     -----
     :meth:`step` is called once per sample ``params.h`` with the sensors sampled at ``t_k``; it
     returns ``tau_cmd_k``, to be held over ``[t_k, t_k+1]`` (docs/measurements.md section 2).
-    After a call the attributes ``q_fb, e, e_dot, r, w, tau_lp`` hold that sample's internal
-    signals.
+    After a call the attributes ``q_fb, e, e_dot, r, w, tau_lp, tau_cmd`` hold that sample's
+    internal signals. The law itself is the compiled kernel ``_law`` on the float64 arrays
+    ``_p`` (parameters) and ``_s`` (state).
     """
 
-    __slots__ = (
-        "p",
-        "e",
-        "e_dot",
-        "r",
-        "w",
-        "q_fb",
-        "tau_lp",
-        "_first",
-        "_q_prev",
-        "_th_prev",
-        "_v",
-        "_wf",
-        "_ip",
-        "_ic",
-        "_a_tau",
-        "_a_v",
-        "_j",
-        "_nl",
-        "_kd",
-        "_kp",
-        "_ip_max",
-        "_ic_max",
-        "tau_cmd",
-        "_a_a",
-        "_acc",
-        "_w_prev",
-        "_ir",
-        "_ir_max",
-    )
+    __slots__ = ("p", "_p", "_s")
+
+    q_fb = _state_attr(S_Q_FB, "fed-back angle of the last sample (rad)")
+    e = _state_attr(S_E, "position error q_fb - q_d (rad)")
+    e_dot = _state_attr(S_E_DOT, "its filtered derivative (rad/s)")
+    r = _state_attr(S_R, "r = e_dot + lam e of (38) (rad/s)")
+    w = _state_attr(S_W, "filtered motor speed in joint units (rad/s)")
+    tau_lp = _state_attr(S_TAU_LP, "low-passed torque estimate (Nm, link side)")
+    tau_cmd = _state_attr(S_TAU_CMD, "last command (Nm, motor)")
 
     def __init__(self, params: ControllerParams | None = None) -> None:
         self.p = (params or ControllerParams()).validate()
-        p = self.p
-        self._a_tau = -math.expm1(-2.0 * math.pi * p.f_tau_lp * p.h)
-        self._a_v = -math.expm1(-2.0 * math.pi * p.f_v * p.h)
-        self._a_a = -math.expm1(-2.0 * math.pi * p.f_a * p.h)
-        self._j = p.I_m * p.gamma
-        self._nl = p.joint - 1
-        k = p.k_r + self._nl * p.k2
-        self._kd = 2.0 * self._j * p.lam + k
-        self._kp = self._j * p.lam * p.lam + p.lam * k
-        self._ip_max = p.adapt_max / p.k_p if p.k_p > 0.0 else 0.0
-        self._ic_max = p.adapt_max / p.k2i if p.k2i > 0.0 else 0.0
-        self._ir_max = p.adapt_max / p.k_i if p.k_i > 0.0 else 0.0
+        self._p = _param_array(self.p)
+        self._s = np.zeros(_N_S)
         self.reset()
 
     def reset(self) -> None:
         """Back to the state before the first sample (filters empty, integrals zero)."""
-        self._first = True
-        self._q_prev = self._th_prev = self._v = self._wf = 0.0
-        self._ip = [0.0, 0.0, 0.0, 0.0]
-        self._ic = self._ir = self._acc = self._w_prev = 0.0
-        self.e = self.e_dot = self.r = self.w = self.q_fb = self.tau_lp = self.tau_cmd = 0.0
+        self._s[:] = 0.0
+        self._s[S_FIRST] = 1.0
 
     def fed_back_angle(self, theta_meas: float, q_meas: float, tau_lp: float) -> float:
         """The joint angle the law feeds back (see the module doc, ``feedback``)."""
-        p = self.p
-        fb = p.feedback
-        if fb == FEEDBACK_LINK:
-            return q_meas
-        q = theta_meas / p.gamma
-        if fb == FEEDBACK_CORRECTED:
-            q += p.A_ke * math.sin(2.0 * theta_meas + p.phi_ke)
-            q -= phi(tau_lp, p.gamma, p.k_f0, p.c_f, p.k_w0, p.c_w)
-        return q
+        return _fed_back(self._p, theta_meas, q_meas, tau_lp)
 
     def friction(self, w: float) -> float:
         """Nominal friction ``f_hat(w)`` of docs/model.md section 3 (motor shaft, Nm)."""
-        p = self.p
-        return (p.f_c + p.f_s * math.exp(-p.f_tau * w * w)) * math.tanh(w / p.eps_w) + p.b * w
+        return _friction(self._p, w)
 
     def step(
         self,
@@ -182,6 +303,7 @@ class JointController:
         q_d: float,
         q_d_dot: float,
         q_d_ddot: float,
+        n: int = 1,
     ) -> float:
         """One sample of the law: sensors and reference at ``t_k`` -> ``tau_cmd_k`` (Nm, motor).
 
@@ -194,90 +316,16 @@ class JointController:
             (docs/model.md section 6).
         q_d, q_d_dot, q_d_ddot
             Desired link angle, speed and acceleration at ``t_k``.
+        n
+            Samples to run on these inputs held (a communication step of ``n`` sample
+            periods); the attributes then hold the last one's signals.
 
         Returns
         -------
         float
             Motor torque command, clipped to ``+-tau_max``.
         """
-        p = self.p
-        h = p.h
-        if self._first:
-            self._first = False
-            self.tau_lp = tau_hat
-            q = self.fed_back_angle(theta_meas, q_meas, tau_hat)
-            self._q_prev = q
-            self._th_prev = theta_meas
-        else:
-            self.tau_lp += self._a_tau * (tau_hat - self.tau_lp)
-            q = self.fed_back_angle(theta_meas, q_meas, self.tau_lp)
-        av = self._a_v
-        self._v += av * ((q - self._q_prev) / h - self._v)
-        self._wf += av * ((theta_meas - self._th_prev) / (h * p.gamma) - self._wf)
-        self._q_prev = q
-        self._th_prev = theta_meas
-        w = self._wf
-        self._acc += self._a_a * ((w - self._w_prev) / h - self._acc)
-        self._w_prev = w
-        lam = p.lam
-        e = q - q_d
-        e_dot = self._v - q_d_dot
-        r = e_dot + lam * e
-        self.q_fb, self.e, self.e_dot, self.r, self.w = q, e, e_dot, r, w
-
-        if p.kind == KIND_PD:
-            tau = -self._kd * e_dot - self._kp * e
-        else:
-            a = q_d_ddot - 2.0 * lam * e_dot - lam * lam * e
-            sg = math.tanh(w / p.eps_w)
-            ex = math.exp(-p.f_tau * w * w)
-            y0, y1, y2, y3 = w, sg, ex * sg, -p.f_s * w * w * ex * sg
-            fric = (p.f_c + p.f_s * ex) * sg + p.b * w
-            tau = self.tau_lp / p.gamma + fric + self._j * a - p.k_r * r - p.m_v * self._acc
-            if p.k_i > 0.0:
-                v = self._ir + r * h
-                lim = self._ir_max
-                self._ir = lim if v > lim else (-lim if v < -lim else v)
-                tau -= p.k_i * self._ir
-            # friction-parameter uncertainty: adaptive PI (43) and robust (44), per element
-            ip = self._ip
-            kp = p.k_p
-            lim = self._ip_max
-            s = 0.0
-            for n, (yn, rho, eps) in enumerate(
-                (
-                    (y0, p.rho_p1, p.eps_p1),
-                    (y1, p.rho_p2, p.eps_p2),
-                    (y2, p.rho_p3, p.eps_p3),
-                    (y3, p.rho_p4, p.eps_p4),
-                )
-            ):
-                yr = yn * r
-                u = 0.0
-                if kp > 0.0:
-                    v = ip[n] + yr * h
-                    ip[n] = lim if v > lim else (-lim if v < -lim else v)
-                    u = -kp * (ip[n] + yr)
-                if rho > 0.0:
-                    u -= rho * _sat(yr / eps)
-                s += yn * u
-            tau += s
-            # non-parametric uncertainty (42)
-            if p.rho_f > 0.0:
-                tau -= p.rho_f * _sat(r / p.eps_f)
-            # coupling of the lower joints (45)-(46), own r only
-            if self._nl > 0:
-                v = self._ic + r * h
-                lim = self._ic_max
-                self._ic = lim if v > lim else (-lim if v < -lim else v)
-                kr = p.k2 * r
-                u = -(p.k2i * self._ic + kr)
-                u -= p.rho_D1 * _sat(kr / p.eps_D1) + p.rho_D2 * _sat(kr / p.eps_D2)
-                tau += self._nl * u
-        tm = p.tau_max
-        tau = tm if tau > tm else (-tm if tau < -tm else tau)
-        self.tau_cmd = tau
-        return tau
+        return _law(self._p, self._s, n, theta_meas, q_meas, tau_hat, q_d, q_d_dot, q_d_ddot)
 
 
 def ultimate_bound(params: ControllerParams, delta0: float = 0.0) -> float:
