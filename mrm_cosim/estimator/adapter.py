@@ -86,9 +86,7 @@ class EstimatorStepper:
                 f"estimator input not finite at t = {t:.6g} s: theta_meas = {theta_meas}, "
                 f"q_meas = {q_meas}, current = {current}"
             )
-        step = self.est.step
-        for _ in range(self._n):
-            step(theta_meas, q_meas, current)
+        self.est.step(theta_meas, q_meas, current, self._n)
         return None
 
     def initial_outputs(self, theta_meas: float, q_meas: float, current: float) -> dict[str, float]:

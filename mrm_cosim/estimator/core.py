@@ -1,19 +1,22 @@
-"""Functional core of the torque estimators: pure functions on plain Python floats.
+"""Functional core of the torque estimators: pure functions on floats.
 
 Every filter is written as ``predict``/``update`` functions that take the state and return the
 new state (the style of filterpy), so that the per-joint object of
 :mod:`mrm_cosim.estimator.estimator` only holds the state and the FMU adapter only copies
 values. Equation numbers ``(n)`` are the paper's, as used in ``docs/model.md``.
-No FMI import here, and no numpy in the per-sample functions (they run once per sample and
-per joint; plain floats are several times faster than numpy scalars).
+No FMI import here. The per-sample functions are numba-compiled (``HOT`` options of
+:mod:`mrm_cosim.plant._jit`): the estimator's per-sample kernel calls them, and they stay
+callable from Python (issue 13: as plain Python floats a sample cost about 10 us).
 """
 
 from __future__ import annotations
 
 import math
 
+import numba as nb
 import numpy as np
 
+from mrm_cosim.plant._jit import HOT
 from mrm_cosim.plant.compliance import phi_inv, phi_inv_np
 
 # --------------------------------------------------------------------------------------------
@@ -85,6 +88,7 @@ def ke_model(theta: float, A_ke: float, phi_ke: float) -> float:
 # Kalman filter, AREKF and RARKF, docs/model.md section 6, eqs. (14)-(33)
 
 
+@nb.njit(**HOT)
 def beta(current: float, sigma: float, floor: float = 1.0) -> float:
     """Redundancy factor, eq. (31): ``beta_k = (sigma i_k)^2`` if that exceeds ``floor``, else
     ``floor`` (the paper's floor is 1; the estimator's is ``EstimatorParams.beta_min``).
@@ -114,6 +118,7 @@ def torsion_noise_var(N_m: float, N_l: float, gamma: float, A_ke: float, ripple:
     return v + 0.5 * A_ke * A_ke if ripple else v
 
 
+@nb.njit(**HOT)
 def meas_var(var_torsion: float, compliance: float) -> float:
     """Measurement variance of ``tau_meas`` (N.m^2): a torsion error ``dtheta`` maps to a torque
     error ``dtheta / phi'(tau)`` (the local stiffness), so ``V = var_torsion / phi'(tau)^2``
@@ -121,6 +126,7 @@ def meas_var(var_torsion: float, compliance: float) -> float:
     return var_torsion / (compliance * compliance)
 
 
+@nb.njit(**HOT)
 def rw_process_var(log_omega: float, V: float, h: float) -> float:
     """Process-noise variance per sample ``W = (omega h)^2 V`` of the torque random walk whose
     steady-state Kalman filter has the corner ``omega`` (rad/s): for ``W << V`` its gain is
@@ -130,6 +136,7 @@ def rw_process_var(log_omega: float, V: float, h: float) -> float:
     return wh * wh * V
 
 
+@nb.njit(**HOT)
 def adapt_log_omega(
     log_omega: float, nis: float, rate: float, target: float, lo: float, hi: float
 ) -> float:
@@ -154,6 +161,7 @@ def adapt_log_omega(
 GRAD_CLIP = 3.0
 
 
+@nb.njit(**HOT)
 def gain_sensitivity(K: float) -> float:
     """``dK / d ln omega`` of the random walk's steady-state Kalman gain (docs/model.md 6.1).
 
@@ -164,6 +172,7 @@ def gain_sensitivity(K: float) -> float:
     return 2.0 * K * (1.0 - K) / (2.0 - K)
 
 
+@nb.njit(**HOT)
 def descend_log_omega(
     log_omega: float, g: float, m_r: float, m_psi: float, rate: float, lo: float, hi: float
 ) -> float:
@@ -200,11 +209,13 @@ def descend_log_omega(
     return lo if lw < lo else hi if lw > hi else lw
 
 
+@nb.njit(**HOT)
 def kf_predict(x: float, P: float, W: float) -> tuple[float, float]:
     """Predict of the random-walk model ``F(k, x) = x``: ``x- = x``, ``P- = P + W``."""
     return x, P + W
 
 
+@nb.njit(**HOT)
 def kf_update(x_prior: float, P_prior: float, y: float, V: float) -> tuple[float, float]:
     """Standard Kalman update with measurement ``y = x + v``, ``var v = V``.
 
@@ -214,6 +225,7 @@ def kf_update(x_prior: float, P_prior: float, y: float, V: float) -> tuple[float
     return x_prior + K * (y - x_prior), P_prior * V / (P_prior + V)
 
 
+@nb.njit(**HOT)
 def rarkf_update(
     x_prior: float,
     P_prior: float,
@@ -310,6 +322,7 @@ def lowpass_design(omega: float, zeta: float, h: float) -> tuple[float, float, f
     return num[0] / a0, num[1] / a0, num[2] / a0, den[1] / a0, den[2] / a0
 
 
+@nb.njit(**HOT)
 def lowpass_init(y0: float, coef: tuple[float, float, float, float, float]) -> tuple[float, float]:
     """State of the direct-form-II-transposed filter at rest with constant input ``y0``."""
     b0, b1, b2, a1, a2 = coef
@@ -318,6 +331,7 @@ def lowpass_init(y0: float, coef: tuple[float, float, float, float, float]) -> t
     return out - b0 * y0, b2 * y0 - a2 * out
 
 
+@nb.njit(**HOT)
 def lowpass_step(
     u: float, z1: float, z2: float, coef: tuple[float, float, float, float, float]
 ) -> tuple[float, float, float]:
@@ -336,6 +350,7 @@ def lowpass_step(
 RLS_MIN_EXCITATION = 1e-6
 
 
+@nb.njit(**HOT)
 def rls_ke_update(
     a: float,
     b: float,
