@@ -25,6 +25,7 @@ class DecentralizedController(MrmSlave):
         self._core = ControllerCore.from_values(
             {p.name: getattr(self, p.name)
              for p in ControllerCore.ports() if p.causality == "parameter"})
+        self._core.warm_up()
 
     def step(self, current_time, step_size):
         return self._core.advance(self, current_time, step_size)

@@ -25,6 +25,7 @@ class RarkfEstimator(MrmSlave):
         params = {p.name: getattr(self, p.name)
                   for p in EstimatorStepper.ports() if p.causality == "parameter"}
         self._core = EstimatorStepper.from_values(params)
+        self._core.warm_up()
         self._core.write_outputs(
             self, self._core.initial_outputs(self.theta_meas, self.q_meas, self.current)
         )

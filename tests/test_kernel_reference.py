@@ -45,3 +45,17 @@ def test_controller_reproduces_the_stored_run(ref, name, joint):
     assert want.shape[0] == (3 if name in FEEDBACKS else 2)
     for row, what in zip(want, ("tau_cmd", "r", "q_fb"), strict=False):
         _close(got[("tau_cmd", "r", "q_fb").index(what)], row, f"{name} joint {joint} {what}")
+
+
+def test_warm_up_compiles_without_touching_the_state():
+    from mrm_cosim.controller import ControllerParams, JointController
+    from mrm_cosim.estimator import TorqueEstimator
+
+    c = JointController(ControllerParams(joint=2))
+    c.step(0.1, 1e-3, 0.5, 0.0, 0.0, 0.0)
+    e = TorqueEstimator(method=5, ke_adapt=1)
+    e.step(0.1, 1e-3, 0.5)
+    for obj in (c, e):
+        before = obj._s.copy()
+        obj.warm_up()
+        np.testing.assert_array_equal(obj._s, before)

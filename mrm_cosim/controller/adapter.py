@@ -50,6 +50,10 @@ class ControllerCore:
         _finite(values)
         return cls(ControllerParams.from_values(values))
 
+    def warm_up(self) -> None:
+        """Compile the law before the first step (:meth:`JointController.warm_up`)."""
+        self.ctrl.warm_up()
+
     def advance(self, io: Any, t: float, h: float) -> str | None:
         """Run the law on the inputs of ``io`` (attributes named as the ports) for a
         communication step ``h``; write the outputs to ``io``. Returns an error message or

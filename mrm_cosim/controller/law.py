@@ -287,6 +287,13 @@ class JointController:
         self._s[:] = 0.0
         self._s[S_FIRST] = 1.0
 
+    def warm_up(self) -> None:
+        """Compile the kernel now (or load it from numba's cache, about 0.6 s, against 3 s cold)
+        with one sample on a copy of the state: the FMU calls this at the end of its
+        initialization so that a host's first communication step, and its timing, do not
+        include the compilation (as the plant's ``PlantStepper.warm_up``)."""
+        _law(self._p, self._s.copy(), 1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
     def fed_back_angle(self, theta_meas: float, q_meas: float, tau_lp: float) -> float:
         """The joint angle the law feeds back (see the module doc, ``feedback``)."""
         return _fed_back(self._p, theta_meas, q_meas, tau_lp)

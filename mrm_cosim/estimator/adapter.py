@@ -69,6 +69,10 @@ class EstimatorStepper:
         }
         return cls(EstimatorParams(**kw))
 
+    def warm_up(self) -> None:
+        """Compile the estimator before the first step (:meth:`TorqueEstimator.warm_up`)."""
+        self.est.warm_up()
+
     def advance(
         self, theta_meas: float, q_meas: float, current: float, t: float, h: float
     ) -> str | None:

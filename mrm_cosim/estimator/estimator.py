@@ -302,6 +302,13 @@ class TorqueEstimator:
         s[S_LOG_OMEGA] = self._lw0
         s[S_KE_P11] = s[S_KE_P22] = self._p0
 
+    def warm_up(self) -> None:
+        """Compile the kernel now (or load it from numba's cache, about 0.6 s, against 6 s cold)
+        with one sample on a copy of the state: the FMU calls this at the end of its
+        initialization so that a host's first communication step, and its timing, do not
+        include the compilation (as the plant's ``PlantStepper.warm_up``)."""
+        _step(self._p, self._s.copy(), 1, 0.0, 0.0, 0.0)
+
     def measurement(self, theta_meas: float, q_meas: float) -> float:
         """``tau_meas`` of eq. (13) for these encoders, without changing the state."""
         a = self._p
