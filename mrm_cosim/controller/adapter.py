@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from mrm_cosim.controller.law import JointController
+from mrm_cosim.controller.law import S_Q_FB, S_R, JointController
 from mrm_cosim.controller.params import ControllerParams
 from mrm_cosim.params import ParameterError
 from mrm_cosim.ports import (
@@ -73,8 +73,9 @@ class ControllerCore:
             return f"an input of the controller is not finite at t = {t:.6g} s: {u}"
         c = self.ctrl
         io.tau_cmd = c.step(u[0], u[1], u[2], u[3], u[4], u[5], self._n)
-        io.r = c.r
-        io.q_fb = c.q_fb
+        s = c._s  # the state array directly: through the attributes 0.35 us each
+        io.r = s.item(S_R)
+        io.q_fb = s.item(S_Q_FB)
         return None
 
 

@@ -35,6 +35,9 @@ class EstimatorStepper:
         self.est = TorqueEstimator(params)
         self.h_s = float(params.h_s)
         self._h = self._n = None  # the last communication step and its sample count
+        #: the last step's (tau_hat, tau_meas, robust_mode), as the kernel returned them (read
+        #: back through the estimator's attributes they cost 1.5 us a step, this 0.2 us)
+        self._last = (0.0, 0.0, 0)
 
     @staticmethod
     def ports() -> list[Port]:
@@ -90,7 +93,7 @@ class EstimatorStepper:
                 f"estimator input not finite at t = {t:.6g} s: theta_meas = {theta_meas}, "
                 f"q_meas = {q_meas}, current = {current}"
             )
-        self.est.step(theta_meas, q_meas, current, self._n)
+        self._last = self.est.step(theta_meas, q_meas, current, self._n)
         return None
 
     def initial_outputs(self, theta_meas: float, q_meas: float, current: float) -> dict[str, float]:
@@ -109,8 +112,7 @@ class EstimatorStepper:
     def write_outputs(self, target: Any, values: dict[str, float] | None = None) -> None:
         """Set the outputs as attributes of ``target`` (the FMU adapter)."""
         if values is None:
-            e = self.est
-            target.tau_hat, target.tau_meas, target.robust_mode = e.tau_hat, e.tau_meas, int(e.mode)
+            target.tau_hat, target.tau_meas, target.robust_mode = self._last
             return
         for k, v in values.items():
             setattr(target, k, v)
