@@ -177,6 +177,18 @@ def _step(p: np.ndarray, s: np.ndarray, n: int, theta_meas: float, q_meas: float
     return s[S_TAU_HAT], s[S_TAU_MEAS], int(s[S_MODE])
 
 
+@nb.njit(**HOT)
+def _record(p: np.ndarray, s: np.ndarray, theta_meas: np.ndarray, q_meas: np.ndarray,
+            current: np.ndarray, tau_hat: np.ndarray, tau_meas: np.ndarray,
+            mode: np.ndarray) -> None:
+    """:func:`_sample` over a record, the outputs into the arrays given (:func:`estimate`)."""
+    for k in range(theta_meas.shape[0]):
+        _sample(p, s, theta_meas[k], q_meas[k], current[k])
+        tau_hat[k] = s[S_TAU_HAT]
+        tau_meas[k] = s[S_TAU_MEAS]
+        mode[k] = int(s[S_MODE])
+
+
 def _state_attr(i: int, doc: str) -> property:
     return property(lambda self: self._s.item(i), doc=doc)
 
@@ -367,22 +379,21 @@ def estimate(
     Returns
     -------
     tau_hat, tau_meas, robust_mode : ndarray
-        Per sample; identical to calling :meth:`TorqueEstimator.step` in a loop (it is that
-        loop, so that offline and per-step results agree to the bit).
+        Per sample; identical to calling :meth:`TorqueEstimator.step` in a loop (the loop runs
+        in one compiled call of the same per-sample kernel, so that offline and per-step
+        results agree to the bit).
     """
     if method is not None:
         changes["method"] = int(method)
     est = TorqueEstimator(params, **changes)
-    th = np.asarray(theta_meas, dtype=float).tolist()
-    qq = np.asarray(q_meas, dtype=float).tolist()
-    ii = np.asarray(current, dtype=float).tolist()
+    th = np.ascontiguousarray(theta_meas, dtype=float).ravel()
+    qq = np.ascontiguousarray(q_meas, dtype=float).ravel()
+    ii = np.ascontiguousarray(current, dtype=float).ravel()
     if not len(th) == len(qq) == len(ii):
         raise ValueError("theta_meas, q_meas and current must have the same length")
     n = len(th)
     tau_hat = np.empty(n)
     tau_m = np.empty(n)
     mode = np.empty(n, dtype=np.int8)
-    step = est.step
-    for k in range(n):
-        tau_hat[k], tau_m[k], mode[k] = step(th[k], qq[k], ii[k])
+    _record(est._p, est._s, th, qq, ii, tau_hat, tau_m, mode)
     return tau_hat, tau_m, mode
