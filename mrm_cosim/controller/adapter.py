@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from mrm_cosim.controller.law import JointController
+from mrm_cosim.controller.law import S_Q_FB, S_R, JointController
 from mrm_cosim.controller.params import ControllerParams
 from mrm_cosim.params import ParameterError
 from mrm_cosim.ports import (
@@ -50,6 +50,10 @@ class ControllerCore:
         _finite(values)
         return cls(ControllerParams.from_values(values))
 
+    def warm_up(self) -> None:
+        """Compile the law before the first step (:meth:`JointController.warm_up`)."""
+        self.ctrl.warm_up()
+
     def advance(self, io: Any, t: float, h: float) -> str | None:
         """Run the law on the inputs of ``io`` (attributes named as the ports) for a
         communication step ``h``; write the outputs to ``io``. Returns an error message or
@@ -68,11 +72,10 @@ class ControllerCore:
         if not (f(u[0]) and f(u[1]) and f(u[2]) and f(u[3]) and f(u[4]) and f(u[5])):
             return f"an input of the controller is not finite at t = {t:.6g} s: {u}"
         c = self.ctrl
-        for _ in range(self._n):
-            tau = c.step(*u)
-        io.tau_cmd = tau
-        io.r = c.r
-        io.q_fb = c.q_fb
+        io.tau_cmd = c.step(u[0], u[1], u[2], u[3], u[4], u[5], self._n)
+        s = c._s  # the state array directly: through the attributes 0.35 us each
+        io.r = s.item(S_R)
+        io.q_fb = s.item(S_Q_FB)
         return None
 
 
