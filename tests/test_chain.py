@@ -42,6 +42,19 @@ SIX = [BIG, BIG, MID, MID, WRIST, WRIST]
 
 
 # --- today's plant --------------------------------------------------------------------------
+def _chain_run(arm_p, eff, samples: int) -> np.ndarray:
+    """A closed loop of ``tests/twodof_run.py`` through the chain on the 2-DOF arm."""
+    arm = Arm.from_params(arm_p, eff)
+    p = chain.pack(arm)
+    hint, ws, tm = np.zeros(8), chain.work_space(2), np.empty(2)
+
+    def step(t, x, tau):
+        chain.motor_torque_into(tau, p, tm)
+        chain.step_ws(t, x, tm, p, arm.h_s, d2.N_SUB, d2.N_COARSE, hint, ws)
+
+    return twodof_run.closed_loop(step, np.zeros(10), 2, samples)
+
+
 @pytest.mark.parametrize("case", ["nominal", "effects", "backlash"])
 def test_reference_arm_equals_the_stored_run_of_todays_2dof_plant(case):
     """Closed-loop runs of the 2-DOF kernels, stored (tests/data/README.md) before the
@@ -61,15 +74,7 @@ def test_reference_arm_equals_the_stored_run_of_todays_2dof_plant(case):
     :func:`test_right_hand_side_with_effects_equals_todays_2dof_plant`."""
     stored = twodof_run.load()[case]
     arm_p, eff, samples = twodof_run.cases()[case]
-    arm = Arm.from_params(arm_p, eff)
-    p = chain.pack(arm)
-    hint, ws, tm = np.zeros(8), chain.work_space(2), np.empty(2)
-
-    def step(t, x, tau):
-        chain.motor_torque_into(tau, p, tm)
-        chain.step_ws(t, x, tm, p, arm.h_s, d2.N_SUB, d2.N_COARSE, hint, ws)
-
-    got = twodof_run.closed_loop(step, np.zeros(10), 2, samples)
+    got = _chain_run(arm_p, eff, samples)
     assert got.shape == stored.shape and np.all(np.isfinite(stored))
     scale = np.maximum(np.abs(stored).max(axis=0), 1.0)
     err = np.abs(got - stored).max(axis=0) / scale
@@ -85,15 +90,7 @@ def test_reference_arm_equals_todays_2dof_kernels(case):
     ``effects`` case differs by design, see above.)"""
     arm_p, eff, samples = twodof_run.cases()[case]
     live = twodof_run.today(arm_p, eff, samples)
-    arm = Arm.from_params(arm_p, eff)
-    p = chain.pack(arm)
-    hint, ws, tm = np.zeros(8), chain.work_space(2), np.empty(2)
-
-    def step(t, x, tau):
-        chain.motor_torque_into(tau, p, tm)
-        chain.step_ws(t, x, tm, p, arm.h_s, d2.N_SUB, d2.N_COARSE, hint, ws)
-
-    got = twodof_run.closed_loop(step, np.zeros(10), 2, samples)
+    got = _chain_run(arm_p, eff, samples)
     scale = np.maximum(np.abs(live).max(axis=0), 1.0)
     assert np.all(np.abs(got - live).max(axis=0) / scale <= 1e-12)
     if case == "nominal":  # the run has redone samples: it is not the stored one
