@@ -71,10 +71,10 @@ def test_one_sample_delay_stable():
     assert e["max_1"] < 5e-4 and e["max_2"] < 5e-4, e
 
 
-def test_phi_matches_plant():
-    for tau in (-30.0, -5.0, -0.3, 0.0, 1e-4, 0.7, 11.9, 12.1, 40.0):
-        args = (ARM.gamma, ARM.k_f0, ARM.c_f, ARM.k_w0, ARM.c_w)
-        assert phi(tau, *args) == pytest.approx(phi_plant(tau, *args), rel=1e-13, abs=1e-18)
+def test_phi_is_the_plants():
+    """The corrected feedback's torsion is the plant's compliance map, one definition (the
+    controller kept a copy of it before its law was compiled)."""
+    assert phi is phi_plant
 
 
 def test_pd_law_and_clip():
