@@ -200,7 +200,11 @@ def test_estimate_equals_the_step_loop_and_first_output_is_tau_meas(ref):
         est = TorqueEstimator(method=m)
         loop = np.array([est.step(*a) for a in zip(*args, strict=True)])
         th, tm, mode = estimate(m, *args)
-        assert np.array_equal(loop[:, 0], th) and np.array_equal(loop[:, 1], tm)
+        # the same per-sample kernel, compiled once per call and once inside estimate()'s loop:
+        # with fastmath LLVM may contract the two differently (a last-bit difference, seen in
+        # one fresh clone whose numba cache the demo had filled), so to 1e-12 of the peak
+        for got, want in ((th, loop[:, 0]), (tm, loop[:, 1])):
+            assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max()
         assert np.array_equal(loop[:, 2], mode)
         if m != 5:
             assert th[0] == tm[0]
