@@ -22,39 +22,45 @@ from mrm_cosim.plant.effects import BY_NAME, EFFECTS
 from mrm_cosim.plant.model import DivergenceError
 from mrm_cosim.plant.stepper import PlantStepper
 
-#: effect name -> (field stem -> value at amplitude 1, per joint), from the effect definitions
-#: (``plant/effects.py``, their :class:`~mrm_cosim.plant.effects.Level`). Fields not listed keep
-#: their defaults. The level is chosen so that a medium effect moves the residuals several times
-#: above the sensor noise and a small one (amplitude 0.5) still does.
+#: effect name -> (field stem -> value at amplitude 1 on the reference module, per joint), from
+#: the effect definitions (``plant/effects.py``, their :class:`~mrm_cosim.plant.effects.Level`;
+#: another module's value is scaled by :attr:`~mrm_cosim.plant.effects.Level.per`). Fields not
+#: listed keep their defaults. The level is chosen so that a medium effect moves the residuals
+#: several times above the sensor noise and a small one (amplitude 0.5) still does.
 MEDIUM: dict[str, dict[str, float]] = {
     e.name: {p.stem: p.level.value for p in e.params if p.level is not None} for e in EFFECTS}
 
 
-def effect_values(effect: str, amplitude: float = 1.0, n: int = 2
+def effect_values(effect: str, amplitude: float = 1.0, n: int = 2, modules=None
                   ) -> tuple[dict[str, float], float]:
-    """Effect fields ``{stem}_{i}`` (every joint i = 1..n, the same level) and payload mass for
-    ``effect`` at ``amplitude``."""
+    """Effect fields ``{stem}_{i}`` (every joint i = 1..n) and payload mass for ``effect`` at
+    ``amplitude``.
+
+    ``modules`` (optional, n objects with the module fields: an arm's joints) scales each
+    joint's level with its module (:meth:`~mrm_cosim.plant.effects.Level.at`, against the
+    reference module ``ArmParams()``); without it every joint gets the reference module's level.
+    """
     if effect != "none" and effect not in EFFECT_NAMES:
         raise ValueError(f"unknown effect {effect!r}; known: none, {', '.join(EFFECT_NAMES)}")
     if not (math.isfinite(amplitude) and amplitude > 0):
         raise ValueError(f"amplitude must be a positive number, got {amplitude!r}")
+    if modules is not None and len(modules) != n:
+        raise ValueError(f"{len(modules)} modules for {n} joints")
     fields: dict[str, float] = {}
     m_p = 0.0
     if effect == "none":
         return fields, m_p
+    ref = ArmParams()
     for p in BY_NAME[effect].params:
         lev = p.level
         if lev is None:
             continue
-        val = lev.value * amplitude if lev.scales else lev.value
-        if lev.relative:
-            val = 1.0 + val
-        val = max(val, lev.lo)
         if p.arm_field:
-            m_p = val
+            m_p = lev.at(amplitude)
             continue
         for j in range(1, n + 1):
-            fields[f"{p.stem}_{j}"] = val
+            mod = None if modules is None else modules[j - 1]
+            fields[f"{p.stem}_{j}"] = lev.at(amplitude, mod, ref)
     return fields, m_p
 
 
@@ -165,8 +171,11 @@ def synthesize(effects: list[str] | None = None, amplitude: float = 1.0, seed: i
     n = arm.n if chain_arm else 2
     fields: dict[str, float] = {}
     m_p = arm.m_p if arm is not None else ArmParams().m_p
+    # each joint's level scaled with its module (Level.per); the 2-DOF arm's two joints are
+    # its one module
+    mods = list(arm.joints) if chain_arm else [arm or ArmParams()] * 2
     for e in effects or []:
-        f, mp = effect_values(e, amplitude, n)
+        f, mp = effect_values(e, amplitude, n, mods)
         fields.update(f)
         m_p = max(m_p, mp)
     fields.update(extra or {})

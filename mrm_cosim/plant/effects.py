@@ -103,16 +103,44 @@ class Fit:
 
 @dataclass(frozen=True)
 class Level:
-    """A parameter's value in synthetic data (``synth``) at amplitude 1.
+    """A parameter's value in synthetic data (``synth``) at amplitude 1, on the reference module.
 
     ``scales``: multiplied by the amplitude (else fixed); ``relative``: a change of a factor
-    whose off state is 1 (the value is ``1 + level``); ``lo``: the scaled value's floor.
+    whose off state is 1 (the value is ``1 + level``); ``lo``: the scaled value's floor;
+    ``per``: module fields (``arm.MODULE_FIELDS``) whose product, over the reference module's,
+    multiplies the value on another module, so that an effect is hidden at the same size
+    *relative to its module* on a small wrist as on the reference joint (a hysteresis of
+    ``0.25 N.m`` is 2 % of the reference module's link-side capacity ``gamma tau_max = 12 N.m``
+    but 10 % of a 2.5 N.m wrist's). Empty: the same value on every module (angles, which the
+    same encoders resolve on every module, speeds and factors). On the reference module the
+    ratio is exactly 1, so the reference arm's levels are those of :attr:`value`.
     """
 
     value: float
     scales: bool = True
     relative: bool = False
     lo: float = -math.inf
+    per: tuple[str, ...] = ()
+
+    def at(self, amplitude: float, module: Any = None, reference: Any = None) -> float:
+        """The parameter's value at ``amplitude`` on ``module`` (an object with the module
+        fields, e.g. an :class:`mrm_cosim.arm.Joint` or ``ArmParams``), scaled by
+        :attr:`per` against ``reference`` (the reference module, ``ArmParams()``); without a
+        module, the reference module's value."""
+        val = self.value * amplitude if self.scales else self.value
+        if self.per and module is not None:
+            val *= module_ratio(self.per, module, reference)
+        if self.relative:
+            val = 1.0 + val
+        return max(val, self.lo)
+
+
+def module_ratio(names: tuple[str, ...], module: Any, reference: Any) -> float:
+    """``prod(module.f) / prod(reference.f)`` over the module fields ``names`` (exactly 1.0 for
+    the reference module itself)."""
+    num = math.prod(float(getattr(module, f)) for f in names)
+    den = math.prod(float(getattr(reference, f)) for f in names)
+    return num / den
 
 
 @dataclass(frozen=True)
@@ -200,6 +228,12 @@ def _hyst_start(coef, shape, current):
     return {"hyst_tau": tau_h, "hyst_k": tau_h / shape["width"]}
 
 
+#: what the synthetic levels scale with on another module (:attr:`Level.per`): a link-side
+#: torque with the module's link-side torque capacity, a friction torque with its Coulomb
+#: level (or viscous, for ``b_delta``), a motor torque ripple with its motor torque capacity,
+#: the Dahl slope with the flexspline's stiffness
+_CAPACITY_L = ("gamma", "tau_max")
+_FRICTION = ("f_c",)
 _FRICTION_TERMS = ("friction_total", "friction_peak")
 _FRICTION_FLOORS = ("friction_peak", "friction_level_slope")
 
@@ -207,9 +241,10 @@ EFFECTS: tuple[Effect, ...] = (
     Effect(
         "hysteresis", "transmission",
         (Param("hyst_tau", 0.0, "N.m", "hysteresis: half-height of the torque loop", _TORQUE_L,
-               Fit(0.0, 5.0), Level(0.25)),
+               Fit(0.0, 5.0), Level(0.25, per=_CAPACITY_L)),
          Param("hyst_k", 2000.0, "N.m/rad", "hysteresis: initial slope of a Dahl branch", _SLOPE,
-               Fit(10.0, 1e7, log=True), Level(3000.0, scales=False))),
+               Fit(10.0, 1e7, log=True),
+               Level(3000.0, scales=False, per=("k_f0",)))),
         terms=("dahl_rate",), floors=("dahl_substeps", "stiff_substeps"), start=_hyst_start),
     Effect(
         "backlash", "transmission",
@@ -241,7 +276,7 @@ EFFECTS: tuple[Effect, ...] = (
     Effect(
         "cogging", "motor",
         (Param("cog_A", 0.0, "N.m", "cogging: ripple amplitude, motor shaft", _TORQUE_M,
-               Fit(0.0, 0.05), Level(0.002)),
+               Fit(0.0, 0.05), Level(0.002, per=("tau_max",))),
          Param("cog_n", 6.0, "1", "cogging: cycles per motor revolution", _CYCLES,
                level=Level(6.0, scales=False)),
          Param("cog_phi", 0.0, "rad", "cogging: phase", _PHASE, Fit(-10.0, 10.0))),
@@ -249,7 +284,7 @@ EFFECTS: tuple[Effect, ...] = (
     Effect(
         "stribeck", "friction",
         (Param("strib_f", 0.0, "N.m", "stribeck: extra static excess, motor shaft", _TORQUE_M,
-               Fit(0.0, 0.05), Level(0.003)),
+               Fit(0.0, 0.05), Level(0.003, per=_FRICTION)),
          Param("strib_v", 0.05, "rad/s", "stribeck: Stribeck speed of the extra term, on w",
                _SPEED, Fit(1e-4, 1.0, log=True), Level(0.03, scales=False))),
         terms=_FRICTION_TERMS, floors=_FRICTION_FLOORS, refits_friction=True,
@@ -258,16 +293,17 @@ EFFECTS: tuple[Effect, ...] = (
     Effect(
         "coulomb_viscous", "friction",
         (Param("fc_delta", 0.0, "N.m", "coulomb_viscous: change of Coulomb friction", _DELTA_M,
-               Fit(-0.05, 0.05), Level(0.002)),
+               Fit(-0.05, 0.05),
+               Level(0.002, per=_FRICTION)),
          Param("b_delta", 0.0, "N.m.s/rad", "coulomb_viscous: change of viscous friction",
-               _DELTA_M, Fit(-0.05, 0.05), Level(0.002))),
+               _DELTA_M, Fit(-0.05, 0.05), Level(0.002, per=("b",)))),
         terms=_FRICTION_TERMS, floors=_FRICTION_FLOORS,
         start=lambda coef, shape, current: {"fc_delta": coef("fc_delta"),
                                             "b_delta": coef("b_delta")}),
     Effect(
         "position_friction", "friction",
         (Param("pf_A", 0.0, "N.m", "position_friction: amplitude, motor shaft", _TORQUE_M,
-               Fit(0.0, 0.05), Level(0.002)),
+               Fit(0.0, 0.05), Level(0.002, per=_FRICTION)),
          Param("pf_k", 2.0, "1/rad", "position_friction: cycles per rad of joint angle",
                _CYCLES0, Fit(0.0, 20.0), Level(2.0, scales=False)),
          Param("pf_phi", 0.0, "rad", "position_friction: phase", _PHASE, Fit(-10.0, 10.0))),
