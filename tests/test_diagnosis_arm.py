@@ -31,6 +31,58 @@ def test_the_first_two_joints_of_an_n_joint_excitation_are_the_2dof_one():
     assert {k for k in fields if k.startswith("cog_A")} == {"cog_A_1", "cog_A_2", "cog_A_3"}
 
 
+def test_synthetic_levels_scale_with_each_joints_module():
+    """``synth --arm`` hides an effect at the same size relative to each joint's module: the
+    registry's ``Level.per`` fields, over the reference module's (hysteresis with the link-side
+    torque capacity ``gamma tau_max``, its Dahl slope with ``k_f0``, friction with ``f_c``,
+    cogging with ``tau_max``); angles, speeds and factors are the same on every module. The
+    reference module gets exactly the reference level, so the 2-DOF files are unchanged."""
+    from mrm_cosim.arm import MODULE_FIELDS
+    from mrm_cosim.plant.effects import EFFECTS
+
+    arm, ref = load_arm(ARM3), ArmParams()
+    wrist, csf11 = arm.joints[2], arm.joints[1]
+    assert wrist.gamma * wrist.tau_max < 0.5 * ref.gamma * ref.tau_max  # a small module
+    for e in EFFECTS:
+        scaled, _ = effect_values(e.name, 2.0, 3, list(arm.joints))
+        plain, m_p = effect_values(e.name, 2.0, 3)
+        assert effect_values(e.name, 2.0, 2, [ref, ref]) == effect_values(e.name, 2.0)
+        for p in e.params:
+            if p.level is None or p.arm_field:
+                continue
+            assert set(p.level.per) <= set(MODULE_FIELDS), (e.name, p.stem)
+            assert scaled[f"{p.stem}_2"] == plain[f"{p.stem}_2"]  # csf11 is the reference's
+            ratio = np.prod([getattr(wrist, f) / getattr(ref, f) for f in p.level.per])
+            want = plain[f"{p.stem}_3"] * ratio if p.level.per else plain[f"{p.stem}_3"]
+            assert scaled[f"{p.stem}_3"] == pytest.approx(want, rel=1e-12), (e.name, p.stem)
+    assert csf11.f_c == ref.f_c and wrist.f_c < ref.f_c
+    hyst = effect_values("hysteresis", 1.0, 3, list(arm.joints))[0]
+    assert hyst["hyst_tau_3"] == pytest.approx(0.25 * 50 * 0.05 / (100 * 0.12), rel=1e-12)
+    assert hyst["hyst_k_3"] == pytest.approx(3000.0 * 600.0 / 2500.0, rel=1e-12)
+    with pytest.raises(ValueError, match="2 modules for 3 joints"):
+        effect_values("stribeck", 1.0, 3, [ref, ref])
+
+
+def test_the_speed_band_is_one_band_on_every_motor_shaft():
+    """The reversal band of the motor rows (``residuals.SPEED_BAND``, rad/s of ``w`` on a module
+    of the reference ratio) is the same band on each motor shaft: a joint of half the ratio
+    takes the sign of ``w`` as unknown up to twice the ``w``."""
+    from mrm_cosim.diagnosis.residuals import SPEED_BAND, _friction_band_chain
+    from mrm_cosim.plant import chain
+
+    arm = Arm.from_params(ArmParams()).with_joint(1, gamma=50.0)
+    p = chain.pack(arm)
+    n = arm.n
+    x = np.zeros((1, 5 * n))
+    w = 1.5 * SPEED_BAND  # outside joint 1's band, inside joint 2's
+    x[0, 3 * n + 0] = w * 100.0
+    x[0, 3 * n + 1] = w * 50.0
+    lo, hi, f0 = _friction_band_chain(x, np.zeros(1), p, SPEED_BAND, 5)
+    assert lo[0, 0] == hi[0, 0] == f0[0, 0]  # joint 1: the sign is resolved
+    assert lo[0, 1] < f0[0, 1] and hi[0, 1] >= f0[0, 1]  # joint 2: within its band
+    assert lo[0, 1] < 0 < hi[0, 1]
+
+
 @pytest.fixture(scope="module")
 def data_2dof():
     return synthesize(["hysteresis", "cogging"], seed=2, duration=1.5)

@@ -260,7 +260,8 @@ def residuals(sig: Signals, arm: ArmParams, effects: Effects | None = None,
     ``arm`` is the 2-DOF :class:`~mrm_cosim.params.ArmParams` with ``effects``, or an N-joint
     :class:`~mrm_cosim.arm.Arm` (its effects per joint, ``effects`` None): the channels are then
     :func:`channels` of N, the kernels the chain's (equal to the 2-DOF ones for the reference
-    arm). ``speed_band`` > 0 (rad/s of ``w``, smoothed residuals only) filters the motor rows
+    arm). ``speed_band`` > 0 (rad/s of ``w`` on a module of ratio ``GAMMA_REF``, scaled per
+    joint as :data:`SPEED_BAND` says; smoothed residuals only) filters the motor rows
     consistently with the acceleration estimate and treats the friction's sign as unknown where
     ``|w|`` is below it: see :func:`band_motor_rows`. ``at`` (sample indices at least a window
     from the ends, smoothed residuals only) returns those rows only, smoothed there only.
@@ -378,7 +379,14 @@ def _filt(y: np.ndarray, k: np.ndarray) -> np.ndarray:
 #: value that leaves the true model with the least residual beyond the sensor noise relative
 #: to the nominal model's: with unquantized encoders the true model then leaves 1e-3 to 3e-3
 #: of the noise variance in the motor rows (0.5-1.7 times the noise without the band).
+#: It is the band of a module of the reference ratio ``GAMMA_REF``: joint j's is
+#: ``SPEED_BAND * (GAMMA_REF / gamma_j)``, the same band of 0.1 rad/s on the *motor* shaft,
+#: where the encoder measures the speed (a wrist of ratio 50 resolves ``w`` half as finely; with
+#: the reference's band its true Stribeck model kept 2.5 noise levels of its motor row, 0.4
+#: with its own, 3-joint example arm, seed 0). Not yet scaled with the encoder's counts ``N_m``
+#: (the modules measured so far have the reference's).
 SPEED_BAND = 0.001
+GAMMA_REF = ArmParams().gamma
 _BAND_POINTS = 5
 
 
@@ -390,13 +398,15 @@ def _friction_at(w: float, q: float, t: float, p: np.ndarray, j: int) -> float:
 @nb.njit(cache=True)
 def _friction_band(x: np.ndarray, t: np.ndarray, p: np.ndarray, u: float, npts: int
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Least and greatest model friction over ``w +- u`` where ``|w| < u`` (else the value at
+    """Least and greatest model friction over ``w +- u`` (``u`` scaled with the ratio as
+    :data:`SPEED_BAND` says) where ``|w| < u`` (else the value at
     ``w``) per sample and joint, and the value at ``w``."""
     n = x.shape[0]
     lo = np.empty((n, 2))
     hi = np.empty((n, 2))
     f0 = np.empty((n, 2))
     g = p[K.P_gamma]
+    u = u * (GAMMA_REF / g)  # the band on the motor shaft (SPEED_BAND)
     for k in range(n):
         for j in range(2):
             w0 = x[k, 6 + j] / g
@@ -426,14 +436,15 @@ def _friction_band_chain(x: np.ndarray, t: np.ndarray, p: np.ndarray, u: float, 
         for j in range(n):
             o = HEAD + j * STRIDE
             w0 = x[k, 3 * n + j] / p[o + C_gamma]
+            uj = u * (GAMMA_REF / p[o + C_gamma])  # joint j's band (SPEED_BAND)
             for i in range(-1, npts):
-                w = w0 if i < 0 else w0 - u + 2.0 * u * i / (npts - 1)
+                w = w0 if i < 0 else w0 - uj + 2.0 * uj * i / (npts - 1)
                 f = friction_total(w, x[k, j], t[k], p, o, o + C_EFFECTS, 1)
                 if i < 0:
                     f0[k, j] = f
                     lo[k, j] = f
                     hi[k, j] = f
-                    if abs(w0) >= u:
+                    if abs(w0) >= uj:
                         break  # only where the sign of w is not resolved
                 else:
                     lo[k, j] = min(lo[k, j], f)
