@@ -338,6 +338,12 @@ def _load_data_and_model(args: argparse.Namespace):
             if p in seen:
                 raise UserError(f"{seen[p]} and {name} both name {getattr(args, opt)}")
             seen[p] = name
+    save = getattr(args, "save_model", None)
+    if save is not None and not save.lower().endswith(".toml"):
+        # the model is TOML (a model file, or with --arm an arm file); a measurement suffix
+        # would leave a TOML file that the tools read as a CSV (D2)
+        raise UserError(f"--save-model {save}: the improved model is a TOML "
+                        f"{'arm' if getattr(args, 'arm', None) else 'model'} file; name it .toml")
     from mrm_cosim.diagnosis.inputs import load_case, load_model_or_reference
     from mrm_cosim.measurements import MeasurementError
 
@@ -856,9 +862,30 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+#: the options (argparse dests) of every command that name a file or a folder, read or written
+_PATH_OPTIONS = frozenset({"out", "output", "arm", "fmu_dir", "model", "json", "report",
+                           "save_model", "sweep_file", "data", "scenario", "results"})
+
+
+def _refuse_empty_paths(ap: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """An empty path (``--json ""``) is refused by the option's name: the commands test an
+    optional output with ``if args.json``, so an empty one was silently skipped (exit 0,
+    nothing written), and an empty input is the current folder to ``Path``."""
+    sub = next(a for a in ap._actions if isinstance(a, argparse._SubParsersAction))
+    for act in sub.choices[args.command]._actions:
+        if act.dest not in _PATH_OPTIONS:
+            continue
+        v = getattr(args, act.dest, None)
+        if any(isinstance(x, str) and x == "" for x in (v if isinstance(v, list) else [v])):
+            name = act.option_strings[0] if act.option_strings else (act.metavar or act.dest)
+            raise UserError(f"{name}: empty path; give a file or folder name")
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    ap = build_parser()
+    args = ap.parse_args(argv)
     try:
+        _refuse_empty_paths(ap, args)
         return int(args.func(args) or 0)
     except UserError as exc:
         print(f"mrm-cosim: error: {exc}", file=sys.stderr)

@@ -469,6 +469,72 @@ def test_synth_seed_checked(capsys, tmp_path):
     assert not list(tmp_path.iterdir())
 
 
+ARM3 = REPO / "mrm_cosim" / "data" / "arms" / "example_3joint.toml"
+_VARY = "controller_1.k_p=uniform(90,110)"
+
+
+@pytest.mark.parametrize("args, option", [
+    (["compare", "DATA", "--json", ""], "--json"),
+    (["compare", "DATA", "--report", ""], "--report"),
+    (["compare", "DATA", "--model", ""], "--model"),
+    (["compare", ""], "data"),
+    (["diagnose", "DATA", "--arm", ARM3, "--json", ""], "--json"),
+    (["diagnose", "DATA", "--arm", ""], "--arm"),
+    (["diagnose", ""], "DATA"),
+    (["diagnose", "DATA", "DATA", "--out", ""], "--out"),
+    (["improve", "DATA", "--add", "stribeck", "--save-model", ""], "--save-model"),
+    (["improve", "DATA", "--add", "stribeck", "--json", ""], "--json"),
+    (["improve", "DATA", "--add", "stribeck", "--report", ""], "--report"),
+    (["synth", "--duration", "1", "-o", ""], "-o"),
+    (["synth", "--duration", "1", "-o", "s.csv", "--arm", ""], "--arm"),
+    (["build", "--out", ""], "--out"),
+    (["build", "--arm", ""], "--arm"),
+    (["scenario", "--arm", ARM3, "-o", "s.toml", "--fmu-dir", ""], "--fmu-dir"),
+    (["scenario", "--arm", ARM3, "-o", ""], "-o"),
+    (["replay", "DATA", "--out", ""], "--out"),
+    (["replay", "", "--out", "r"], "data"),
+    (["run", SMOKE, "--out", ""], "--out"),
+    (["run", SMOKE, "--fmu-dir", ""], "--fmu-dir"),
+    (["run", ""], "scenario"),
+    (["export-ssp", SMOKE, "-o", ""], "-o"),
+    (["export-container", SMOKE, "-o", ""], "-o"),
+    (["sweep", SMOKE, "--vary", _VARY, "--out", ""], "--out"),
+    (["sweep", SMOKE, "--vary", _VARY, "--out", "sw", "--sweep-file", ""], "--sweep-file"),
+    (["figures", ""], "results"),
+    (["figures", "r.csv", "--out", ""], "--out"),
+])
+def test_an_empty_path_is_refused_by_its_option(capsys, data_file, tmp_path, monkeypatch,
+                                                 args, option):
+    """D3: an empty path names no file. ``--json ""`` and ``--save-model ""`` were silently
+    skipped (exit 0, nothing written), ``scenario --fmu-dir ""`` wrote a scenario on the
+    current folder and an empty input was read as the current folder: every path option of
+    every command refuses it by name, before any work, and nothing is written."""
+    monkeypatch.chdir(tmp_path)
+    argv = [data_file if a == "DATA" else a for a in args]
+    refused(capsys, argv, rf"^mrm-cosim: error: {re.escape(option)}: empty path")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_save_model_must_be_the_model_format(capsys, data_file, tmp_path):
+    """D2: ``improve --save-model`` writes TOML (a model file, or with ``--arm`` an arm file);
+    a measurement suffix or none is refused in one line before the fit, and nothing is written
+    or overwritten."""
+    keep = tmp_path / "old.csv"
+    keep.write_text("keep me")
+    base = ["improve", data_file, "--add", "coulomb_viscous", "--save-model"]
+    for name in ("out.csv", "out.csv.gz", "out.json", "out", keep.name):
+        refused(capsys, base + [tmp_path / name],
+                r"--save-model .*: the improved model is a TOML model file; name it .toml")
+    refused(capsys, base + [tmp_path / "arm.csv", "--arm", ARM3],
+            r"--save-model .*arm.csv: the improved model is a TOML arm file; name it .toml")
+    (tmp_path / "dir.toml").mkdir()
+    refused(capsys, base + [tmp_path / "dir.toml"], r"--save-model .*dir.toml: is a folder")
+    assert _files(tmp_path) == {"old.csv", "dir.toml"}
+    assert keep.read_text() == "keep me"
+    assert main([str(a) for a in base + [tmp_path / "m.TOML"]]) == 0  # any case of .toml
+    assert (tmp_path / "m.TOML").is_file()
+
+
 def test_save_model_and_json_create_their_folders(capsys, data_file, tmp_path):
     j = tmp_path / "a" / "r.json"
     m = tmp_path / "b" / "c" / "m.toml"
