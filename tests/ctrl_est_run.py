@@ -89,7 +89,10 @@ def controller_params(i: int, changes: dict[str, Any]):
     from mrm_cosim.monolithic import controller_params_for
     from mrm_cosim.params import ArmParams
 
-    return controller_params_for(ArmParams(), i).replace(**changes).validate()
+    # the stored runs predate the feed-forward's second low-pass (f_tau_ff, session 8): they
+    # hold the law with tau_lp fed forward, f_tau_ff = 0
+    base = controller_params_for(ArmParams(), i).replace(f_tau_ff=0.0)
+    return base.replace(**changes).validate()
 
 
 def run_estimator(inp: dict[str, np.ndarray], i: int, changes: dict[str, Any]):

@@ -8,7 +8,7 @@ arrays of parameters and state, called once per :meth:`JointController.step`
 The law (paper eqs. (36)-(48), docs/model.md section 7), in motor-shaft Nm::
 
     e = q - q_d,  r = e_dot + lam e,  a = q_d_ddot - 2 lam e_dot - lam^2 e               (38)
-    tau = tau_lp / gamma + f_hat(w) + I_m gamma a - k_r r - k_i int r dt - m_v w_dot     (41)
+    tau = tau_ff / gamma + f_hat(w) + I_m gamma a - k_r r - k_i int r dt - m_v w_dot     (41)
           + sum_n Y_n(w) (u_pc,n + u_pv,n) + u_u + (i - 1) (u_jc + u_jv)
     u_pc,n = -k_p (int Y_n r dt + Y_n r)                                                 (43)
     u_pv,n = -rho_pn sat(Y_n r / eps_pn)                                                 (44)
@@ -31,9 +31,12 @@ inertia on the measured motor acceleration ``w_dot``: under a loop delay ``T`` a
 Readings of the garbled text: (43) is read ``-k(int Y' r + Y' r)`` (the paper's
 ``+ r_i`` has the wrong dimension for a 4-vector), and the two gains of (45) are kept apart.
 
-Signals: ``tau_lp`` is ``tau_hat`` through a first-order low-pass at ``f_tau_lp``; angles are
-differentiated by backward difference and a first-order low-pass at ``f_v``. The fed-back angle
-``q`` is, by ``feedback``:
+Signals: ``tau_lp`` is ``tau_hat`` through a first-order low-pass at ``f_tau_lp``; the
+feed-forward's ``tau_ff`` is ``tau_lp`` through a second one at ``f_tau_ff`` (an addition: the
+paper feeds ``tau_hat`` forward; the second pole keeps the loop's fast modes out of the
+feed-forward whatever bandwidth the estimator adapts to, see ``ControllerParams.f_tau_ff``);
+angles are differentiated by backward difference and a first-order low-pass at ``f_v``. The
+fed-back angle ``q`` is, by ``feedback``:
 
 * ``FEEDBACK_LINK``: the link encoder ``q_meas`` (non-collocated);
 * ``FEEDBACK_MOTOR``: ``theta_meas / gamma`` (collocated, blind to the torsion);
@@ -86,15 +89,15 @@ _P_FIELDS = (
  P_RHO_D1, P_RHO_D2, P_EPS_D1, P_EPS_D2, P_TAU_MAX) = range(len(_P_FIELDS))
 # derived: the filters' coefficients, I_m gamma, the number of lower joints, the PD gains and
 # the clamps of the integrals (adapt_max over each integral's gain, 0 when the gain is 0)
-(P_A_TAU, P_A_V, P_A_A, P_J, P_NL, P_KD, P_KP, P_IP_MAX, P_IC_MAX, P_IR_MAX) = range(
-    len(_P_FIELDS), len(_P_FIELDS) + 10)
-_N_P = len(_P_FIELDS) + 10
+(P_A_TAU, P_A_V, P_A_A, P_J, P_NL, P_KD, P_KP, P_IP_MAX, P_IC_MAX, P_IR_MAX,
+ P_A_FF) = range(len(_P_FIELDS), len(_P_FIELDS) + 11)
+_N_P = len(_P_FIELDS) + 11
 
 #: state array: filters, integrals (ip: one per element of Y, (43)), then the last sample's
 #: internal signals (the attributes of JointController)
 (S_FIRST, S_Q_PREV, S_TH_PREV, S_V, S_WF, S_IP, _S_IP1, _S_IP2, _S_IP3, S_IC, S_IR, S_ACC,
- S_W_PREV, S_E, S_E_DOT, S_R, S_W, S_Q_FB, S_TAU_LP, S_TAU_CMD) = range(20)
-_N_S = 20
+ S_W_PREV, S_E, S_E_DOT, S_R, S_W, S_Q_FB, S_TAU_LP, S_TAU_CMD, S_TAU_FF) = range(21)
+_N_S = 21
 
 
 def _param_array(p: ControllerParams) -> np.ndarray:
@@ -106,6 +109,8 @@ def _param_array(p: ControllerParams) -> np.ndarray:
     nl = p.joint - 1
     k = p.k_r + nl * p.k2
     a[P_A_TAU] = -math.expm1(-2.0 * math.pi * p.f_tau_lp * p.h)
+    # f_tau_ff = 0: no second stage (the coefficient 1 passes tau_lp through)
+    a[P_A_FF] = -math.expm1(-2.0 * math.pi * p.f_tau_ff * p.h) if p.f_tau_ff > 0.0 else 1.0
     a[P_A_V] = -math.expm1(-2.0 * math.pi * p.f_v * p.h)
     a[P_A_A] = -math.expm1(-2.0 * math.pi * p.f_a * p.h)
     a[P_J] = j
@@ -171,11 +176,13 @@ def _law(
         if s[S_FIRST] != 0.0:
             s[S_FIRST] = 0.0
             s[S_TAU_LP] = tau_hat
+            s[S_TAU_FF] = tau_hat
             q = _fed_back(p, theta_meas, q_meas, tau_hat)
             s[S_Q_PREV] = q
             s[S_TH_PREV] = theta_meas
         else:
             s[S_TAU_LP] += p[P_A_TAU] * (tau_hat - s[S_TAU_LP])
+            s[S_TAU_FF] += p[P_A_FF] * (s[S_TAU_LP] - s[S_TAU_FF])
             q = _fed_back(p, theta_meas, q_meas, s[S_TAU_LP])
         av = p[P_A_V]
         s[S_V] += av * ((q - s[S_Q_PREV]) / h - s[S_V])
@@ -201,7 +208,7 @@ def _law(
             sg = math.tanh(w / p[P_EPS_W])
             ex = math.exp(-p[P_F_TAU] * w * w)
             fric = (p[P_F_C] + p[P_F_S] * ex) * sg + p[P_B] * w
-            tau = (s[S_TAU_LP] / gamma + fric + p[P_J] * a - p[P_K_R] * r
+            tau = (s[S_TAU_FF] / gamma + fric + p[P_J] * a - p[P_K_R] * r
                    - p[P_M_V] * s[S_ACC])
             if p[P_K_I] > 0.0:
                 s[S_IR] = _clip(s[S_IR] + r * h, p[P_IR_MAX])
@@ -261,8 +268,8 @@ class JointController:
     -----
     :meth:`step` is called once per sample ``params.h`` with the sensors sampled at ``t_k``; it
     returns ``tau_cmd_k``, to be held over ``[t_k, t_k+1]`` (docs/measurements.md section 2).
-    After a call the attributes ``q_fb, e, e_dot, r, w, tau_lp, tau_cmd`` hold that sample's
-    internal signals. The law itself is the compiled kernel ``_law`` on the float64 arrays
+    After a call the attributes ``q_fb, e, e_dot, r, w, tau_lp, tau_ff, tau_cmd`` hold that
+    sample's internal signals. The law itself is the compiled kernel ``_law`` on the float64 arrays
     ``_p`` (parameters) and ``_s`` (state).
     """
 
@@ -274,6 +281,8 @@ class JointController:
     r = _state_attr(S_R, "r = e_dot + lam e of (38) (rad/s)")
     w = _state_attr(S_W, "filtered motor speed in joint units (rad/s)")
     tau_lp = _state_attr(S_TAU_LP, "low-passed torque estimate (Nm, link side)")
+    tau_ff = _state_attr(S_TAU_FF, "the torque feed-forward's tau_lp, low-passed again (Nm, "
+                         "link side)")
     tau_cmd = _state_attr(S_TAU_CMD, "last command (Nm, motor)")
 
     def __init__(self, params: ControllerParams | None = None) -> None:

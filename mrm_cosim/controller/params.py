@@ -128,6 +128,23 @@ class ControllerParams:
     f_tau_lp: float = param(
         3.5, "Hz", "first-order low-pass of the fed-back torque tau_hat", **_POS
     )
+    # f_tau_ff: the torque feed-forward tau_lp / gamma of (41) cancels the load on the rotor
+    # below f_tau_lp; above it the load reappears, and with an estimator that adapts its own
+    # bandwidth (issue 12: up to 100 Hz) what the feed-forward passes of the loop's fast
+    # modes depends on the estimator. A second pole on this term only (the torsion correction
+    # phi(tau_lp) keeps one) fixes it on the controller's side. Measured (session 8, RARKF
+    # with the adaptive bandwidth): 3-joint arm of benchmarks/arm_closed_loop.py, max link
+    # error after 2 s (rad), joints 1-3: none 9.31e-4, 6.12e-4, 6.33e-4 (an 8.7 Hz mode rings
+    # out over 4 s while the estimator opens to 46-77 Hz); 15 Hz 1.85e-4, 1.83e-4, 4.37e-4.
+    # The same pole on both paths: 3.19e-4, 2.59e-4, 3.90e-4, but the paper run's joint-1
+    # RMS +14 %; on the correction only: a limit cycle (6.1e-3). Paper run (80 s), RMS / max
+    # (rad), joints 1 and 2: none 1.127e-4 / 2.15e-4, 7.52e-5 / 1.51e-4; 15 Hz 1.097e-4 /
+    # 2.14e-4, 7.37e-5 / 1.41e-4; 10 Hz 1.103e-4 / 2.16e-4, 7.27e-5 / 1.34e-4
+    f_tau_ff: float = param(
+        15.0, "Hz",
+        "second first-order low-pass of the torque feed-forward tau_lp / gamma (0: none)",
+        **_NONNEG,
+    )
     f_v: float = param(300.0, "Hz", "first-order low-pass of the differentiated angles", **_POS)
     tau_max: float = param(_ARM.tau_max, "N.m", "output clip (motor torque limit)", **_POS)
 

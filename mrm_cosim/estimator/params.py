@@ -47,14 +47,17 @@ data set                    joint 1          joint 2
 reference, RARKF            0.1026 (0.847)   0.0730 (0.967)
 reference, Kalman           0.1105 (0.912)   0.0749 (0.992)
 reference, method 5         0.0185 (0.153)   0.0167 (0.221)
-closed loop 20 s, RARKF     0.0786 (0.803)   0.0357 (0.768)
-closed loop 20 s, Kalman    0.0784 (0.800)   0.0464 (0.997)
-closed loop 20 s, method 5  0.0296 (0.302)   0.0126 (0.271)
+closed loop 20 s, RARKF     0.0830 (0.838)   0.0362 (0.772)
+closed loop 20 s, Kalman    0.0811 (0.819)   0.0470 (1.001)
+closed loop 20 s, method 5  0.0294 (0.296)   0.0130 (0.276)
 ==========================  ===============  ===============
+
+(closed loop with the controller's feed-forward pole ``f_tau_ff = 15 Hz`` of session 8; before
+it RARKF 0.0786 (0.803) / 0.0357 (0.768), Kalman 0.0784 / 0.0464, method 5 0.0296 / 0.0126)
 
 (the rule before session est7, the averaged-innovation lag statistic: reference RARKF 0.837 /
 0.939, closed loop 0.913 / 0.736; the closed loop's ratios are to tests/test_estimator.py's
-low-pass grid, 0.0979 / 0.0465 N.m)
+low-pass grid, 0.0990 / 0.0470 N.m; 0.0979 / 0.0465 before session 8)
 (reference: ``tests/data/reference_nominal.csv.gz``; closed loop:
 ``mrm_cosim.monolithic.run_closed_loop(20.0)``, RARKF with these defaults in the loop.) The
 former hand-tuned values (``W = 1e-7, V = 0.032, rho = 0.3, sigma = 2.5 /A`` and method 5's
