@@ -55,30 +55,52 @@ def _chain_run(arm_p, eff, samples: int) -> np.ndarray:
     return twodof_run.closed_loop(step, np.zeros(10), 2, samples)
 
 
+def _converged_run(arm_p, eff, samples: int) -> np.ndarray:
+    """The same closed loop through the chain at 320 RK4 sub-steps in every sample (160 is
+    within 1e-10 rad and 1e-6 rad/s of it on these runs)."""
+    arm = Arm.from_params(arm_p, eff)
+    p = chain.pack(arm)
+    hint, ws, tm = np.zeros(8), chain.work_space(2), np.empty(2)
+
+    def step(t, x, tau):
+        chain.motor_torque_into(tau, p, tm)
+        chain.step_ws(t, x, tm, p, arm.h_s, 320, 0, hint, ws)
+
+    return twodof_run.closed_loop(step, np.zeros(10), 2, samples)
+
+
 @pytest.mark.parametrize("case", ["nominal", "effects", "backlash"])
 def test_reference_arm_equals_the_stored_run_of_todays_2dof_plant(case):
     """Closed-loop runs of the 2-DOF kernels, stored (tests/data/README.md) before the
-    integrators gained the after-the-fact reversal check (``chain.step_ws``): every state
-    component within 1e-12 (SI units), relative to its range where that exceeds 1 (|x| peaks:
-    0.4 rad, 40 rad, 2.6 rad/s, 260 rad/s, 0.1 N.m), except where that check redoes a
-    sample: in ``nominal`` a motor reverses unflagged, and the redone samples move the run by
-    the integrator's error (4.1e-8 of the motor speeds' 260 rad/s scale, 1.2e-11 rad
-    measured), held to 2e-6 like ``effects``. The chain's equality with the 2-DOF kernels as
-    they are now is :func:`test_reference_arm_equals_todays_2dof_kernels` (1e-12).
+    integrators gained the after-the-fact reversal check and its fast-reversal floor
+    (``chain.step_ws``, ``dynamics.crossing_substeps``). Those redo samples in all three runs,
+    so the runs move by the integrator's error, not by rounding: each state component is held
+    to twice the stored run's own distance from the converged run (:func:`_converged_run`),
+    per component, plus 1e-12 of its range. Measured (session 8, relative to the range where
+    that exceeds 1; |x| peaks 0.4 rad, 40 rad, 2.6 rad/s, 260 rad/s, 0.1 N.m): the runs moved
+    by up to 9.6e-7 (q), 2.4e-6 (theta), 9.9e-5 (q_dot, theta_dot) in ``nominal``, 2.4e-6,
+    4.2e-6, 8.2e-4 in ``backlash``, 1.0e-7, 2.8e-7, 7.4e-6 in ``effects``; before that floor
+    they were within 2e-6 (4.1e-8 measured in ``nominal``). And the moved runs are the nearer
+    to the converged run on link 1, the farther on link 2 (q_1: ``nominal`` 1.95e-6 ->
+    1.02e-6 rad, ``backlash`` 1.14e-6 -> 4.7e-7, ``effects`` 1.2e-7 -> 2.7e-8; q_2 5.9e-7 ->
+    7.8e-7, 2.07e-6 -> 2.53e-6, 9.7e-8 -> 1.02e-7), so both are held to 1.5 times the stored
+    run's distance. The chain's equality with the 2-DOF kernels as they are now is
+    :func:`test_reference_arm_equals_todays_2dof_kernels` (1e-12).
 
     ``effects`` differs per joint in its friction, so its friction floors differ: the chain
     takes only the floors of the joints near zero speed (``chain.step_ws``), the 2-DOF plant the
-    larger of both, and the two runs differ by the integrator's error, not by 1e-12 (4.6e-7 of
-    the Dahl state's 0.1 N.m scale measured, 5e-8 elsewhere). That case is held to 2e-6, the
-    convergence bound of docs/integrator.md in rad; its plant terms are compared exactly by
-    :func:`test_right_hand_side_with_effects_equals_todays_2dof_plant`."""
+    larger of both, and the two runs also differ by that; its plant terms are compared exactly
+    by :func:`test_right_hand_side_with_effects_equals_todays_2dof_plant`."""
     stored = twodof_run.load()[case]
     arm_p, eff, samples = twodof_run.cases()[case]
     got = _chain_run(arm_p, eff, samples)
+    fine = _converged_run(arm_p, eff, samples)
     assert got.shape == stored.shape and np.all(np.isfinite(stored))
     scale = np.maximum(np.abs(stored).max(axis=0), 1.0)
-    err = np.abs(got - stored).max(axis=0) / scale
-    assert np.all(err <= (1e-12 if case == "backlash" else 2e-6)), err
+    own = np.abs(stored - fine).max(axis=0)  # the stored run's integrator error
+    moved = np.abs(got - stored).max(axis=0)
+    assert np.all(moved <= 2.0 * own + 1e-12 * scale), (moved, own)
+    assert np.all(np.abs(got - fine).max(axis=0)[:2] <= 1.5 * own[:2]), (got - fine, own)
     if case == "effects":  # the Dahl state of joint 1 is on
         assert np.abs(stored[:, 8]).max() > 0.05
 

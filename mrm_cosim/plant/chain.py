@@ -42,7 +42,13 @@ import numpy as np
 from mrm_cosim.arm import EFFECT_STEMS, JOINT_FIELDS, LINK_FIELDS, Arm
 from mrm_cosim.plant._jit import FAST, HOT
 from mrm_cosim.plant.compliance import phi_inv_d
-from mrm_cosim.plant.dynamics import LAMBDA_DT_CROSS, LAMBDA_DT_STICK, N_COARSE, OMEGA_DT
+from mrm_cosim.plant.dynamics import (
+    LAMBDA_DT_CROSS,
+    LAMBDA_DT_STICK,
+    N_COARSE,
+    OMEGA_DT,
+    crossing_substeps,
+)
 from mrm_cosim.plant.effects import (
     cogging_torque,
     dahl_rate,
@@ -520,7 +526,11 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
     need = m
     for j in range(n):
         if x0[3 * n + j] * x[3 * n + j] <= 0.0:
-            need = max(need, n_sub, joint_friction_substeps(p, j, h, LAMBDA_DT_CROSS))
+            # the crossing's pole and its speed (dynamics.crossing_substeps)
+            o = HEAD + j * STRIDE
+            need = max(need, n_sub, joint_friction_substeps(p, j, h, LAMBDA_DT_CROSS),
+                       crossing_substeps(x[3 * n + j] - x0[3 * n + j],
+                                         p[o + C_eps_w] * p[o + C_gamma]))
     if need == m:
         return m
     for i in range(ns):

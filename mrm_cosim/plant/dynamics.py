@@ -47,6 +47,10 @@ OMEGA_DT = 0.15
 #: and where it only sticks (see :func:`friction_substeps`): the reference's 7500 1/s gives 10 and 5
 LAMBDA_DT_CROSS = 0.75
 LAMBDA_DT_STICK = 1.5
+#: largest change of a reversing motor's speed over one sub-step, in units of its
+#: ``eps_w gamma`` (see :func:`crossing_substeps`): the ``tanh`` of its friction turns over
+#: about 2 ``eps_w``, so a fast crossing is resolved in time, not only its pole
+CROSS_EPS = 3.0
 
 
 @nb.njit(**HOT)
@@ -306,7 +310,8 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
     need = n
     for j in range(2):
         if x0[6 + j] * x[6 + j] <= 0.0:
-            need = max(need, n_sub, friction_substeps(p, h, LAMBDA_DT_CROSS))
+            need = max(need, n_sub, friction_substeps(p, h, LAMBDA_DT_CROSS),
+                       crossing_substeps(x[6 + j] - x0[6 + j], p[K.P_eps_w] * p[K.P_gamma]))
     if need == n:
         return n
     for i in range(N_STATE):
@@ -316,6 +321,28 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
     rhs(t, x, tau_m, p, k1, hint)
     _rk4_loop(t, x, tau_m, p, h, need, hint, ws)
     return need
+
+
+@nb.njit(**HOT)
+def crossing_substeps(dw: float, eps: float) -> int:
+    """Sub-steps for a sample in which a motor reverses with the speed change ``dw`` (rad/s,
+    motor side, over the sample), ``eps = eps_w gamma`` its ``tanh`` width in the same units:
+    at most :data:`CROSS_EPS` widths per sub-step.
+
+    The friction floor (:func:`friction_substeps`) resolves the pole of a motor at zero speed;
+    a motor driven fast through zero by its spring crosses the ``tanh`` in a fraction of a
+    sub-step, and RK4 steps over the friction's sign change as over a jump. On the 6-joint
+    bench arm's window of ``tests/data/bench6_window.json`` (t0 = 0.517 s) joint 1 reversed
+    by 64 widths in a sample of 10 sub-steps: that sample alone at 20 took the window's
+    ``tau_f`` error against the independent plant from 3.43e-3 to 6.7e-4 Nm; the wrist's
+    reversals (up to 163 widths at its friction floor of 41) held most of the rest of its
+    2.47e-6 rad. With this floor: 1.40e-6 rad, 2.9e-4 Nm (docs/integrator.md, "Fast
+    reversals"). Taken after the fact (``step_ws``), from the sample's own speed change.
+    """
+    m = abs(dw) / (CROSS_EPS * eps)
+    if not m < 10000.0:
+        return 10000
+    return int(math.ceil(m))
 
 
 @nb.njit(**HOT)
