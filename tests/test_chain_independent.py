@@ -166,7 +166,8 @@ def test_six_joint_window_matches_the_independent_plant():
 
 # --- a window the default plant misses (benchmarks/arm_independent.py, bench_6joint) ---------
 BENCH6 = Path(__file__).resolve().parent / "data" / "bench6_window.json"
-BENCH6_SAMPLES = 30  # the error passes 2e-6 rad at sample ~20
+BENCH6_SAMPLES = 50  # the whole window: its error passed 2e-6 rad at sample 47 before the
+# fast-reversal floor (dynamics.crossing_substeps), at sample ~20 before the reversal check
 
 
 @pytest.fixture(scope="module")
@@ -208,6 +209,9 @@ def test_bench6_window_the_refined_plant_converges_to_the_reference(bench6):
 def test_bench6_window_the_default_plant_meets_the_bounds(bench6):
     """The stored window (benchmarks/arm_independent.py, t0 = 0.517 s) in which the wrist
     motor reverses within samples that the start-of-sample test did not flag: 1.6e-5 rad on
-    joint 6 before the integrator's after-the-fact reversal check (chain.step_ws)."""
+    joint 6 before the integrator's after-the-fact reversal check (chain.step_ws), then
+    2.47e-6 rad and 3.43e-3 Nm over the 50 samples (fast reversals: joint 1 by 64 ``tanh``
+    widths in 10 sub-steps, the wrist by up to 163 in 41); with the fast-reversal floor
+    (``dynamics.crossing_substeps``) 1.40e-6 rad, 2.9e-4 Nm (session 8)."""
     eq, et = _stepper_errors(*bench6)
     assert eq <= Q_TOL and et <= TAU_TOL, (eq, et)
