@@ -112,12 +112,18 @@ def test_trajectory_derivatives():
         ("kind", 2),
         ("feedback", 1.5),
         ("f_v", 600.0),
+        ("f_tau_ff", 500.0),
+        ("f_tau_ff", -1.0),
         ("joint", 0),
     ],
 )
 def test_bad_controller_params(field, value):
     with pytest.raises(ParameterError, match=field):
         ControllerParams(**{field: value}).validate()
+
+
+def test_feed_forward_pole_may_be_off():
+    assert ControllerParams(f_tau_ff=0.0).validate().f_tau_ff == 0.0
 
 
 def test_bad_trajectory_params():

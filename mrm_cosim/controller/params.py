@@ -159,12 +159,13 @@ class ControllerParams:
         Returns ``self`` so that ``ControllerParams(...).validate()`` chains.
         """
         validate_fields(self, _INT_FIELDS)
-        for bad in ("f_tau_lp", "f_v", "f_a"):
+        for bad in ("f_tau_lp", "f_v", "f_a", "f_tau_ff"):
             if getattr(self, bad) < 0.5 / self.h:
                 continue
+            lo = "[0" if bad == "f_tau_ff" else "(0"  # f_tau_ff = 0: no second stage
             raise ParameterError(
                 f"parameter {bad} = {getattr(self, bad)!r} Hz is outside its "
-                f"allowed range (0, {0.5 / self.h:g}) Hz (Nyquist of h)"
+                f"allowed range {lo}, {0.5 / self.h:g}) Hz (Nyquist of h)"
             )
         return self
 
