@@ -28,6 +28,10 @@ Usage::
 
     python benchmarks/estimator_crossval.py [--set test|train] [--duration 10] [--seeds 3]
         [--kinds sines_slow,chirp] [--jobs 2] [--write docs/estimator_crossval.md] [--tune]
+        [--first-seed 4]
+
+``--first-seed N`` runs the set's arms on seeds ``N, N+1, ...`` instead: fresh runs that no
+choice has seen, to check that the test set's figures are not a property of its three seeds.
 
 ``--set train --tune`` evaluates the grid of :data:`TUNE_GRID` on the training set (the
 defaults of ``EstimatorParams`` are its best median with a bounded worst case).
@@ -221,6 +225,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", choices=("test", "train"), default="test")
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per run")
     ap.add_argument("--seeds", type=int, default=3, help="seeds per (arm, excitation)")
+    ap.add_argument("--first-seed", type=int, default=None,
+                    help="take the seeds from this one on instead of the set's (fresh runs of "
+                         "the set's arms that no choice has seen: a check, not a set to tune on)")
     ap.add_argument("--kinds", default=",".join(EXCITATIONS))
     ap.add_argument("--arms", default=None, help="comma-separated arm names (default: the set's)")
     ap.add_argument("--jobs", type=int, default=1)
@@ -231,7 +238,13 @@ def main(argv: list[str] | None = None) -> int:
     arms = TEST_ARMS if args.set == "test" else TRAIN_ARMS
     if args.arms:
         arms = {k: arms[k] for k in args.arms.split(",")}
-    seeds = (TEST_SEEDS if args.set == "test" else TRAIN_SEEDS)[: args.seeds]
+    if args.seeds < 1:
+        print(f"--seeds {args.seeds}: must be at least 1", file=sys.stderr)
+        return 2
+    if args.first_seed is None:
+        seeds = (TEST_SEEDS if args.set == "test" else TRAIN_SEEDS)[: args.seeds]
+    else:
+        seeds = tuple(range(args.first_seed, args.first_seed + args.seeds))
     kinds = [k for k in args.kinds.split(",") if k]
     bad = sorted(set(kinds) - set(EXCITATIONS))
     if bad:
@@ -254,8 +267,10 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     cmd = ("python benchmarks/estimator_crossval.py " + " ".join(argv if argv is not None
                                                                  else sys.argv[1:])).strip()
+    which = (f"{args.set.upper()} set" if args.first_seed is None else
+             f"{args.set.upper()} set's arms on fresh seeds {seeds[0]}..{seeds[-1]}")
     head = [
-        f"{args.set.upper()} set: {len(cases)} runs ({len(arms)} arms x {len(kinds)} excitations x "
+        f"{which}: {len(cases)} runs ({len(arms)} arms x {len(kinds)} excitations x "
         f"{len(seeds)} seeds) of {args.duration:g} s, {len(rows)} joint cases, {wall:.0f} s wall.",
         "RMS errors vs the true tau_f (N.m) over the whole run; BW = best 2nd-order Butterworth "
         "(cutoff 2..50 Hz chosen with the truth per case and joint); wide grid = best "
@@ -274,7 +289,10 @@ def main(argv: list[str] | None = None) -> int:
                "describes the runs, the sets and the baseline). The estimators' constants were "
                "chosen on the training set (`--set train`: arms C, D, seeds 101..103) and the "
                "paper scenario's tracking (`T_adapt`, see `mrm_cosim/estimator/params.py`); "
-               f"this is the {args.set} set.", "", *arm_lines, "", *lines, ""]
+               f"this is the {args.set} set"
+               + ("." if args.first_seed is None else
+                  f"'s arms on seeds {seeds[0]}..{seeds[-1]}, which no choice has seen.")
+               , "", *arm_lines, "", *lines, ""]
         args.write.write_text("\n".join(doc))
         print(f"\nwrote {args.write}")
     return 0
