@@ -128,8 +128,12 @@ class ControllerParams:
     f_tau_lp: float = param(
         3.5, "Hz", "first-order low-pass of the fed-back torque tau_hat", **_POS
     )
-    # f_tau_ff: the torque feed-forward tau_lp / gamma of (41) cancels the load on the rotor
-    # below f_tau_lp; above it the load reappears, and with an estimator that adapts its own
+    f_v: float = param(300.0, "Hz", "first-order low-pass of the differentiated angles", **_POS)
+    tau_max: float = param(_ARM.tau_max, "N.m", "output clip (motor torque limit)", **_POS)
+    # f_tau_ff (last, so that the value references of the fields before it stay those of
+    # FMUs built before it; tests/test_fmu_interface.py): the torque feed-forward
+    # tau_lp / gamma of (41) cancels the load on the rotor below f_tau_lp; above it the load
+    # reappears, and with an estimator that adapts its own
     # bandwidth (issue 12: up to 100 Hz) what the feed-forward passes of the loop's fast
     # modes depends on the estimator. A second pole on this term only (the torsion correction
     # phi(tau_lp) keeps one) fixes it on the controller's side. Measured (session 8, RARKF
@@ -145,8 +149,6 @@ class ControllerParams:
         "second first-order low-pass of the torque feed-forward tau_lp / gamma (0: none)",
         **_NONNEG,
     )
-    f_v: float = param(300.0, "Hz", "first-order low-pass of the differentiated angles", **_POS)
-    tau_max: float = param(_ARM.tau_max, "N.m", "output clip (motor torque limit)", **_POS)
 
     #: the torque gains (and torque bounds) that :meth:`for_module` scales with the module
     MODULE_SCALED: ClassVar[tuple[str, ...]] = (
