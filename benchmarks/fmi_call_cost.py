@@ -8,7 +8,9 @@ buffer"). This measures the hot path: ``fmi2GetReal`` of every Real output, ``fm
 every Real input (if any) and ``fmi2DoStep`` of 1 ms, called through ctypes (as the master's
 python engine does) on an initialized FMU: ``TrajectoryGenerator`` (the cheapest, no inputs) and
 ``RarkfEstimator`` (3 inputs, 2 Real outputs) by default. Variants: ``shim`` (the buffer
-served), ``shim-nobuf`` (the same FMU with ``MRM_COSIM_SHIM_BUFFER=0``: every call through
+served, and the core's native step called by the shim where the FMU has one: the estimator and
+the controller), ``shim-python`` (the buffer served, ``MRM_COSIM_NATIVE_STEP=0``: every step
+enters Python), ``shim-nobuf`` (the same FMU with ``MRM_COSIM_SHIM_BUFFER=0``: every call through
 pythonfmu, as before the buffer) and ``bare`` (pythonfmu's binary alone). Each variant runs in
 its own process, alternated ``--repeat`` times; the best of five loops of ``--calls`` calls is
 kept per process, in thread CPU time (a loaded machine's preemption is not counted).
@@ -98,12 +100,14 @@ def main() -> None:
         for ident in a.fmu or ["TrajectoryGenerator", "RarkfEstimator"]:
             shim = _build(SCRIPTS[ident], Path(tmp) / ident / "shim", True) / f"{ident}.fmu"
             bare = _build(SCRIPTS[ident], Path(tmp) / ident / "bare", False) / f"{ident}.fmu"
-            variants = {"shim": (shim, "1"), "shim-nobuf": (shim, "0"), "bare": (bare, "1")}
+            variants = {"shim": (shim, "1", "1"), "shim-python": (shim, "1", "0"),
+                        "shim-nobuf": (shim, "0", "1"), "bare": (bare, "1", "1")}
             got: dict[str, list[dict]] = {k: [] for k in variants}
             for k in range(a.repeat):
                 for name in list(variants) if k % 2 == 0 else list(variants)[::-1]:
-                    fmu, buffer = variants[name]
-                    env = {**os.environ, "MRM_COSIM_SHIM_BUFFER": buffer}
+                    fmu, buffer, native = variants[name]
+                    env = {**os.environ, "MRM_COSIM_SHIM_BUFFER": buffer,
+                           "MRM_COSIM_NATIVE_STEP": native}
                     r = subprocess.run([sys.executable, "-c", CALLS, str(fmu), str(a.calls)],
                                        capture_output=True, text=True, env=env)
                     line = [x for x in r.stdout.splitlines() if x.startswith("{")]

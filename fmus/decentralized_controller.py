@@ -26,6 +26,11 @@ class DecentralizedController(MrmSlave):
             {p.name: getattr(self, p.name)
              for p in ControllerCore.ports() if p.causality == "parameter"})
         self._core.warm_up()
+        self.limit_step(self._core.ctrl.p.h)
 
     def step(self, current_time, step_size):
         return self._core.advance(self, current_time, step_size)
+
+    def native_step(self, buf):
+        # the shim then steps the law on its buffer without entering Python
+        return self._core.native_step(buf.slot)

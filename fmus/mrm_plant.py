@@ -55,6 +55,7 @@ class MRMPlant(MrmSlave):
             self._core = ArmStepper.from_values(values, self._arm, t0)
         self._out = self._core.out
         self._core.warm_up()
+        self.limit_step(self._core._hs)  # noqa: SLF001 - its sample period
 
     def read_real(self, vrs):
         # the outputs come from the core's array in one conversion; parameters via pythonfmu

@@ -19,13 +19,19 @@ class RarkfEstimator(MrmSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        declare(self, EstimatorStepper.ports())
+        # robust_mode (an Integer, outside the shim's buffer) from the core's state, which
+        # the shim's native steps update too
+        declare(self, EstimatorStepper.ports(), {"robust_mode": self._robust_mode})
+
+    def _robust_mode(self):
+        return self.robust_mode if self._mrm_native is None else self._core.robust_mode
 
     def start(self):
         params = {p.name: getattr(self, p.name)
                   for p in EstimatorStepper.ports() if p.causality == "parameter"}
         self._core = EstimatorStepper.from_values(params)
         self._core.warm_up()
+        self.limit_step(self._core.h_s)
         self._core.write_outputs(
             self, self._core.initial_outputs(self.theta_meas, self.q_meas, self.current)
         )
@@ -37,3 +43,7 @@ class RarkfEstimator(MrmSlave):
         if msg is None:
             self._core.write_outputs(self)
         return msg
+
+    def native_step(self, buf):
+        # the shim then steps the estimator on its buffer without entering Python
+        return self._core.native_step(buf.slot)

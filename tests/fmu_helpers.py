@@ -31,7 +31,9 @@ def run_isolated(script: str, *args: str) -> dict:
 # ["reset"], ["free"], ["free_raw"] (fmi2FreeInstance without unloading the library),
 # ["gc"] (a garbage collection in the host), ["last_time"] (fmi2GetRealStatus of
 # fmi2LastSuccessfulTime), ["buffered"] (the instances whose slave serves the shim's value
-# buffer: the slave runs in this interpreter).
+# buffer: the slave runs in this interpreter), ["native"] (those that handed the shim their
+# core's native step), ["setup_at", t0] (fmi2SetupExperiment with startTime t0, a float or
+# "nan"/"inf").
 SEQUENCE_SCRIPT = """
 import gc, json, sys
 import fmpy
@@ -57,6 +59,8 @@ def run(c):
         return s.instantiate(callbacks=cb, loggingOn=True) and None
     if op == "setup":
         return s.setupExperiment(startTime=0.0)
+    if op == "setup_at":
+        return s.setupExperiment(startTime=float(c[1]))
     if op == "enter":
         return s.enterInitializationMode()
     if op == "exit":
@@ -93,6 +97,10 @@ def run(c):
     if op == "buffered":
         gc.collect()  # a slave replaced by fmi2Reset may be in a reference cycle
         return [sum(getattr(o, "_mrm_buf", None) is not None for o in gc.get_objects()
+                    if type(o).__name__ == md.coSimulation.modelIdentifier)]
+    if op == "native":
+        gc.collect()
+        return [sum(getattr(o, "_mrm_native", None) is not None for o in gc.get_objects()
                     if type(o).__name__ == md.coSimulation.modelIdentifier)]
     raise ValueError(op)
 for c in calls:

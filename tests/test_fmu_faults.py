@@ -164,6 +164,95 @@ def test_parameters_stay_settable_before_initialization_ends(fmu_dir):
     assert got["calls"][5]["value"] == [1.3, 0.1] and _errors(got) == []
 
 
+# --- the hostile pass of issue 13 (D1, D4, D5, the start time) ----------------------------------
+
+
+@pytest.mark.parametrize("buffer", ["1", "0"])
+def test_last_successful_time_after_reset_is_the_start_time(fmu_dir, monkeypatch, buffer):
+    """D1: fmi2GetRealStatus(fmi2LastSuccessfulTime) after fmi2Reset answered NaN with the
+    shim's buffer and the stale pre-reset time without it. FMI 2.0: after fmi2Reset the FMU is
+    as after fmi2Instantiate, no step completed: the answer is the start time (the last
+    fmi2SetupExperiment's), with or without the buffer; after a step its end."""
+    monkeypatch.setenv("MRM_COSIM_SHIM_BUFFER", buffer)
+    calls = [["instantiate"], ["setup_at", 0.5], ["enter"], ["exit"], ["last_time"],
+             ["step", 0.5, 1e-3], ["step", 0.501, 1e-3], ["last_time"], ["reset"],
+             ["last_time"], ["setup_at", 0.5], ["enter"], ["exit"], ["step", 0.5, 1e-3],
+             ["last_time"], ["free"]]
+    got = run_sequence(_fmu(fmu_dir, "RarkfEstimator"), calls)
+    _check_host(got, [OK] * len(calls))
+    times = [c["value"] for c in got["calls"] if c["call"] == "last_time"]
+    assert times == [0.5, pytest.approx(0.502, abs=1e-12), 0.5,
+                     pytest.approx(0.501, abs=1e-12)], times
+
+
+@pytest.mark.parametrize(("fmu", "name", "value"), [
+    ("MRMPlant", "q_1", 1.0), ("DecentralizedController", "tau_cmd", 2.0),
+    ("RarkfEstimator", "robust_mode", 1)])
+def test_an_output_set_before_initialization_is_refused(fmu_dir, fmu, name, value):
+    """D4: the plant took fmi2SetReal of an output before initialization and dropped the value
+    (fmi2OK). An output is the FMU's to compute: the set is refused with fmi2Error and a log
+    line, the value unchanged, in every state (here: instantiated and initialization mode)."""
+    calls = [["instantiate"], ["get", [name]], ["set", {name: value}], ["get", [name]],
+             ["reset"], ["setup"], ["enter"], ["set", {name: value}], ["free"]]
+    got = run_sequence(_fmu(fmu_dir, fmu), calls)
+    _check_host(got, [OK, OK, ERROR, OK, OK, OK, OK, ERROR, OK])
+    assert got["calls"][3]["value"] == got["calls"][1]["value"] != [value]
+    errors = _errors(got)
+    assert errors[0].endswith(f"refused before fmi2EnterInitializationMode: {name} is an "
+                              "output; nothing set"), errors
+    assert errors[1].endswith(f"refused in initialization mode: {name} is an output; nothing "
+                              "set"), errors
+
+
+@pytest.mark.parametrize(("t", "when"), [(0.5, "ahead"), (0.0, "repeated")])
+def test_a_step_not_at_the_fmus_time_is_refused(fmu_dir, t, when):
+    """D5: fmi2DoStep did not check currentCommunicationPoint. A step that does not start at
+    the end of the last one (ahead of it, or the same step again) is refused with fmi2Error
+    and a log line naming both times; nothing is computed, the error state follows."""
+    calls = INIT + [["exit"], ["step", 0.0, 1e-3], ["get", ["q_1"]], ["step", t, 1e-3],
+                    ["get", ["q_1"]], ["step", 1e-3, 1e-3], ["free"]]
+    got = run_sequence(_fmu(fmu_dir, "MRMPlant"), calls)
+    _check_host(got, [OK] * 6 + [ERROR, OK, ERROR, OK])
+    assert got["calls"][7]["value"] == got["calls"][5]["value"], when
+    first = _errors(got)[0]
+    assert first.startswith(f"fmi2DoStep at t = {t:g} s refused: the FMU is at t = 0.001") \
+        and first.endswith("nothing done"), first
+
+
+@pytest.mark.parametrize("fmu", ["MRMPlant", "RarkfEstimator", "DecentralizedController"])
+def test_a_huge_step_is_refused_at_once(fmu_dir, fmu):
+    """D5: doStep(0, 1e9) ran 1e12 plant samples (the host hung). A step of more than
+    MAX_SAMPLES_PER_STEP sample periods is refused with fmi2Error, naming the bound; one of
+    exactly that many is run (docs/fmu_errors.md)."""
+    from mrm_cosim.fmi.slave import MAX_SAMPLES_PER_STEP
+
+    calls = INIT + [["exit"], ["step", 0.0, 1e9], ["free"]]
+    got = run_sequence(_fmu(fmu_dir, fmu), calls)
+    _check_host(got, [OK] * 4 + [ERROR, OK])
+    assert (f"communication step 1000000000.0 s is longer than {MAX_SAMPLES_PER_STEP} sample "
+            "periods of 0.001 s") in _errors(got)[0], got["logs"]
+    if fmu == "RarkfEstimator":  # the bound itself is a step (100 s of estimator samples)
+        got = run_sequence(_fmu(fmu_dir, fmu), INIT + [
+            ["exit"], ["step", 0.0, MAX_SAMPLES_PER_STEP * 1e-3], ["last_time"], ["free"]])
+        _check_host(got, [OK] * 7)
+        assert got["calls"][5]["value"] == pytest.approx(MAX_SAMPLES_PER_STEP * 1e-3)
+
+
+@pytest.mark.parametrize("t0", ["nan", "inf", "-inf"])
+def test_a_start_time_that_is_not_finite_is_refused(fmu_dir, t0):
+    """fmi2SetupExperiment with a start time that is not finite was taken (fmi2OK; the slave
+    fell back to 0 or kept inf): it is refused with fmi2Error and a log line, and the instance
+    is in the error state until fmi2Reset."""
+    calls = [["instantiate"], ["setup_at", t0], ["enter"], ["exit"], ["step", 0.0, 1e-3],
+             ["reset"], ["setup_at", 0.0], ["enter"], ["exit"], ["step", 0.0, 1e-3], ["free"]]
+    got = run_sequence(_fmu(fmu_dir, "DecentralizedController"), calls)
+    assert got["returncode"] == 0, got
+    st = [c["status"] for c in got["calls"]]
+    assert st[1] == ERROR and st[4] == ERROR and st[5:] == [OK] * 6, got
+    assert _errors(got)[0] == (f"fmi2SetupExperiment refused: startTime = {t0} is not a "
+                               "finite number; nothing set"), got["logs"]
+
+
 C4_SCRIPT = """
 import gc, json, sys, fmpy
 logs, raised = [], []
@@ -277,3 +366,22 @@ def test_exit_guard_only_where_pythonfmus_binary_is_loaded_alone(fmu_dir, bare_p
     assert guarded(_fmu(fmu_dir, "MRMPlant")) == []
     g = guarded(bare_plant)
     assert len(g) == 1 and g[0].endswith("binaries/linux64/MRMPlant.so"), g
+
+
+def test_without_the_shim_the_time_the_bound_and_outputs_are_checked_too(bare_plant):
+    """The slave's own checks (pythonfmu's binary alone): a step not at the FMU's time, a step
+    beyond the bound, an output set before initialization and a start time that is not finite
+    are logged as errors (fmi2Discard at the step; pythonfmu has no fmi2Error)."""
+    got = run_sequence(bare_plant, INIT + [["exit"], ["step", 0.0, 1e-3], ["step", 0.5, 1e-3],
+                                           ["free"]])
+    _check_host(got, [OK] * 5 + [DISCARD, OK])
+    assert "fmi2DoStep at t = 0.5 s refused: the FMU is at t = 0.001 s" in _errors(got)[0]
+    got = run_sequence(bare_plant, INIT + [["exit"], ["step", 0.0, 1e9], ["free"]])
+    _check_host(got, [OK] * 4 + [DISCARD, OK])
+    assert "is longer than 100000 sample periods" in _errors(got)[0]
+    got = run_sequence(bare_plant, [["instantiate"], ["set", {"q_1": 1.0}], ["get", ["q_1"]],
+                                    ["setup_at", "nan"], ["free"]])
+    assert got["returncode"] == 0 and got["calls"][2]["value"] != [1.0], got
+    assert [m for m in _errors(got)] == [
+        "fmi2SetReal refused before initialization: q_1 is an output",
+        "fmi2SetupExperiment refused: startTime = nan is not a finite number; nothing set"]

@@ -218,7 +218,8 @@ def test_native_host_debug_logging_off_after_instantiate(fault_host, fmu_dir, tm
 def test_set_rules_follow_the_fmi_state_machine():
     """The shim's fmi2Set* table (FMI 2.0 co-simulation): inputs always; a variable with
     initial exact before and in initialization mode; approx only before it; tunable parameters
-    also after it; constants, calculated variables and the independent variable never."""
+    also after it; constants, calculated variables, the independent variable and outputs (also
+    with initial exact: the FMU computes them, D4) never."""
     from mrm_cosim.fmi.native import MAY_INIT, MAY_INSTANTIATED, MAY_STEP, set_rules
 
     def sv(name, vr, kind="Real", **attrs):
@@ -239,10 +240,10 @@ def test_set_rules_follow_the_fmi_state_machine():
     rules = set_rules(md)
     before = MAY_INSTANTIATED | MAY_INIT
     assert [r[:2] for r in rules["Real"]] == [
-        (0, before | MAY_STEP), (1, before), (2, 0), (3, before), (4, before | MAY_STEP),
+        (0, before | MAY_STEP), (1, 0), (2, 0), (3, before), (4, before | MAY_STEP),
         (5, 0), (6, 0), (7, MAY_INSTANTIATED), (8, 0)]
-    assert [r[2] for r in rules["Real"]][1:4] == ["y is an output", "z is an output (initial = "
-                                                  "calculated)", "p is a fixed parameter"]
+    assert [r[2] for r in rules["Real"]][1:4] == ["y is an output", "z is an output",
+                                                  "p is a fixed parameter"]
     assert rules["Integer"] == [(0, before, "n is a fixed parameter"),
                                 (1, before | MAY_STEP, "e is an input")]
     assert rules["Boolean"] == rules["String"] == []
@@ -345,10 +346,13 @@ def test_native_host_fmu_state_is_refused_and_cancel_step_logs_its_category(faul
 
 # The shim's value buffer (docs/native_hosts.md, "The value buffer"): a host must see the same
 # values, statuses and log lines whether fmi2GetReal/fmi2SetReal/fmi2DoStep are answered by the
-# shim or go through pythonfmu (MRM_COSIM_SHIM_BUFFER=0): start values right after
-# instantiation, a mixed fmi2SetReal of a parameter and inputs before initialization, steps, a
-# failed step (a NaN input: the error state), fmi2LastSuccessfulTime, and fmi2Reset (a new slave,
-# which accepts the buffer again with its start values).
+# shim (and, for the controller and the estimator, the step run by the core's native step
+# without Python), by the shim with every step in Python (MRM_COSIM_NATIVE_STEP=0), or go
+# through pythonfmu (MRM_COSIM_SHIM_BUFFER=0): start values right after instantiation, a mixed
+# fmi2SetReal of a parameter and inputs before initialization, steps, a step of another size (the
+# native step declines it, Python validates it) and back, a failed step (a NaN input: the error
+# state), fmi2LastSuccessfulTime, and fmi2Reset (a new slave, which accepts the buffer again with
+# its start values) mid-run.
 _BUFFER_CASES = {
     "RarkfEstimator": (["theta_meas", "q_meas", "current", "tau_hat", "tau_meas", "robust_mode"],
                        {"theta_meas": 0.5}, {"q_meas": 0.004, "gamma": 80.0, "current": 0.1},
@@ -357,7 +361,12 @@ _BUFFER_CASES = {
                   "tau_f_1"],
                  {"tau_cmd_2": 0.05}, {"q0_1": 0.3, "tau_cmd_1": 0.1, "theta0_1": 30.0},
                  {"tau_cmd_1": 0.2, "tau_cmd_2": -0.1}, "tau_cmd_1"),
+    "DecentralizedController": (["theta_meas", "q_meas", "tau_hat", "q_d", "tau_cmd", "r",
+                                 "q_fb"],
+                                {"q_d": 0.01}, {"theta_meas": 0.3, "lam": 40.0, "tau_hat": 0.2},
+                                {"q_meas": 0.004, "q_d_dot": 0.1, "q_d_ddot": -1.0}, "q_d_dot"),
 }
+_NATIVE = {"RarkfEstimator": 1, "DecentralizedController": 1, "MRMPlant": 0}
 
 
 @pytest.mark.parametrize("ident", sorted(_BUFFER_CASES))
@@ -372,25 +381,41 @@ def test_value_buffer_changes_nothing_a_host_sees(ident, fmu_dir, monkeypatch):
              ["get", names], ["get_many", reals], ["last_time"],
              ["set", {nan_input: float("nan")}],
              ["step", 2e-3, 1e-3], ["get", names], ["terminated"], ["last_time"], ["reset"],
-             ["buffered"], ["get", names], ["setup"], ["enter"], ["exit"], ["step", 0.0, 1e-3],
-             ["get", names], ["last_time"], ["terminate"], ["free"]]
+             ["buffered"], ["last_time"], ["get", names], ["setup"], ["enter"], ["exit"],
+             ["native"], ["step", 0.0, 1e-3], ["get", names], ["set_many", later],
+             ["step", 1e-3, 2e-3], ["get", names], ["step", 3e-3, 1e-3], ["step", 4e-3, 1e-3],
+             ["get", names], ["last_time"], ["set", {nan_input: float("inf")}],
+             ["step", 5e-3, 1e-3], ["get", names], ["terminate"], ["free"]]
     fmu = str(fmu_dir / f"{ident}.fmu")
-    monkeypatch.setenv("MRM_COSIM_SHIM_BUFFER", "1")
-    served = run_sequence(fmu, calls)
-    monkeypatch.setenv("MRM_COSIM_SHIM_BUFFER", "0")
-    forwarded = run_sequence(fmu, calls)
-    for got in (served, forwarded):
+    runs = {}
+    for key, buffer, native in (("native", "1", "1"), ("python", "1", "0"),
+                                ("forwarded", "0", "1")):
+        monkeypatch.setenv("MRM_COSIM_SHIM_BUFFER", buffer)
+        monkeypatch.setenv("MRM_COSIM_NATIVE_STEP", native)
+        runs[key] = run_sequence(fmu, calls)
+    for got in runs.values():
         assert got["returncode"] == 0 and len(got["calls"]) == len(calls), got
-    by = {k: [c["value"] for c in got["calls"] if c["call"] == "buffered"]
-          for k, got in (("served", served), ("forwarded", forwarded))}
-    assert by == {"served": [[1], [1]], "forwarded": [[0], [0]]}, by
-    assert ([c for c in served["calls"] if c["call"] != "buffered"]
-            == [c for c in forwarded["calls"] if c["call"] != "buffered"])
-    assert served["logs"] == forwarded["logs"]
-    # the case is not vacuous: the NaN step failed into the error state and reset left it
+    seen = {k: [c["value"] for c in got["calls"] if c["call"] in ("buffered", "native")]
+            for k, got in runs.items()}
+    n = _NATIVE[ident]
+    assert seen == {"native": [[1], [1], [n]], "python": [[1], [1], [0]],
+                    "forwarded": [[0], [0], [0]]}, seen
+    served = runs["native"]
+    for key in ("python", "forwarded"):
+        assert ([c for c in served["calls"] if c["call"] not in ("buffered", "native")]
+                == [c for c in runs[key]["calls"] if c["call"] not in ("buffered", "native")]), key
+        assert served["logs"] == runs[key]["logs"], key
+    # the case is not vacuous: the NaN step failed into the error state and reset left it, the
+    # steps after it (another size, then the first again) succeeded, the infinite input failed
     st = {i: c["status"] for i, c in enumerate(served["calls"])}
-    assert st[18] == 3 and served["calls"][20]["value"] is True and st[28] == 0, served
+    assert st[18] == 3 and served["calls"][20]["value"] is True and st[30] == 0, served
+    assert [st[i] for i in (33, 35, 36, 40)] == [0, 0, 0, 3], served
     assert served["calls"][16]["value"] == pytest.approx(2e-3, abs=1e-15)
+    # fmi2LastSuccessfulTime after fmi2Reset is the start time (D1), after the steps their end
+    assert served["calls"][24]["value"] == 0.0
+    assert served["calls"][38]["value"] == pytest.approx(5e-3, abs=1e-15)
+    # the outputs moved in the steps the native step made (and the step of 2 ms)
+    assert served["calls"][31]["value"] != served["calls"][37]["value"]
     # the mixed getter (ports from the buffer, parameters through pythonfmu) reads what the
     # one-variable getters read
     one = dict(zip(names, served["calls"][14]["value"], strict=True))

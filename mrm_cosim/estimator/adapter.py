@@ -13,31 +13,62 @@ will return for the initial inputs (every filter starts at its first measurement
 
 from __future__ import annotations
 
-import copy
 import math
+from functools import cache
 from typing import Any
 
-from mrm_cosim.estimator.estimator import TorqueEstimator
+import numba as nb
+import numpy as np
+
+from mrm_cosim.estimator.estimator import (
+    _N_P,
+    _N_S,
+    S_MODE,
+    S_TAU_HAT,
+    S_TAU_MEAS,
+    TorqueEstimator,
+    _step,
+)
 from mrm_cosim.estimator.params import (
     ESTIMATOR_FIELDS,
     INT_FIELDS,
     EstimatorParams,
     estimator_field_info,
 )
+from mrm_cosim.native_step import CTX_H, CTX_N, CTX_SLOTS, DECLINED, SIGNATURE, STEPPED, NativeStep
 from mrm_cosim.params import ParameterError
 from mrm_cosim.ports import ESTIMATOR_INPUTS, ESTIMATOR_OUTPUTS, Port
 
 
 class EstimatorStepper:
-    """One per-joint estimator with named I/O."""
+    """One per-joint estimator with named I/O.
+
+    A step runs through the estimator's native step (:meth:`native_step`, a numba ``cfunc`` on
+    the estimator's arrays), called here on a buffer of this object's own and by the FMU's
+    native shim on its value buffer: the same machine code either way (see
+    :class:`mrm_cosim.controller.adapter.ControllerCore`). ``robust_mode`` (an Integer, not in
+    the shim's buffer) is the state's ``S_MODE``.
+    """
+
+    #: the order of the buffer slots a native step takes (:meth:`native_step`)
+    NATIVE_INPUTS = ("theta_meas", "q_meas", "current")
+    NATIVE_OUTPUTS = ("tau_hat", "tau_meas")
 
     def __init__(self, params: EstimatorParams) -> None:
         self.est = TorqueEstimator(params)
         self.h_s = float(params.h_s)
         self._h = self._n = None  # the last communication step and its sample count
-        #: the last step's (tau_hat, tau_meas, robust_mode), as the kernel returned them (read
-        #: back through the estimator's attributes they cost 1.5 us a step, this 0.2 us)
+        #: the last step's (tau_hat, tau_meas, robust_mode)
         self._last = (0.0, 0.0, 0)
+        #: this object's own buffer: the inputs, then the outputs
+        self._io = np.zeros(len(self.NATIVE_INPUTS) + len(self.NATIVE_OUTPUTS))
+        self._own = NativeStep.make(_native_estimator().address, self.est._p,  # noqa: SLF001
+                                    self.est._s, [0, 1, 2], [3, 4])  # noqa: SLF001
+        self._run = self._own.caller(self._io)
+        # the buffer and the state as memoryviews: element access from Python 3x cheaper
+        self._iov = memoryview(self._io)
+        self._sv = memoryview(self.est._s)  # noqa: SLF001
+        self._native: NativeStep | None = None  # the one handed out (:meth:`native_step`)
 
     @staticmethod
     def ports() -> list[Port]:
@@ -73,8 +104,13 @@ class EstimatorStepper:
         return cls(EstimatorParams(**kw))
 
     def warm_up(self) -> None:
-        """Compile the estimator before the first step (:meth:`TorqueEstimator.warm_up`)."""
-        self.est.warm_up()
+        """Compile the estimator before the first step: done in ``__init__`` (the native step
+        is compiled, or loaded from numba's cache, when the first stepper is made)."""
+
+    @property
+    def robust_mode(self) -> int:
+        """1 if the last sample took the robust branch (the state's, also after native steps)."""
+        return int(self._sv[S_MODE])
 
     def advance(
         self, theta_meas: float, q_meas: float, current: float, t: float, h: float
@@ -88,22 +124,49 @@ class EstimatorStepper:
                     f" sample period h_s = {self.h_s!r} s"
                 )
             self._h, self._n = h, n
+            self._own.validated(h, n)
+            if self._native is not None:
+                self._native.validated(h, n)
         if not (math.isfinite(theta_meas) and math.isfinite(q_meas) and math.isfinite(current)):
             return (
                 f"estimator input not finite at t = {t:.6g} s: theta_meas = {theta_meas}, "
                 f"q_meas = {q_meas}, current = {current}"
             )
-        self._last = self.est.step(theta_meas, q_meas, current, self._n)
+        b = self._iov
+        b[0] = theta_meas
+        b[1] = q_meas
+        b[2] = current
+        self._run()  # STEPPED: the step and the inputs were checked above
+        self._last = (b[3], b[4], int(self._sv[S_MODE]))
         return None
+
+    def native_step(self, slot: dict[str, int]) -> NativeStep:
+        """:meth:`advance` callable from C on a buffer of the ports' values (``slot``: port name
+        -> index in the buffer), :mod:`mrm_cosim.native_step`: the same kernel on the same
+        arrays; it declines a step :meth:`advance` has not validated (another ``h``) and
+        non-finite inputs, which :meth:`advance` then reports."""
+        if self._native is None:
+            self._native = NativeStep.make(
+                self._own.address, self.est._p, self.est._s,  # noqa: SLF001
+                [slot[n] for n in self.NATIVE_INPUTS], [slot[n] for n in self.NATIVE_OUTPUTS])
+            if self._h is not None:
+                self._native.validated(self._h, self._n)
+        return self._native
 
     def initial_outputs(self, theta_meas: float, q_meas: float, current: float) -> dict[str, float]:
         """Outputs before the first step: what the first step will return for these inputs
         (the state is not changed)."""
         if not (math.isfinite(theta_meas) and math.isfinite(q_meas) and math.isfinite(current)):
             return {"tau_hat": 0.0, "tau_meas": 0.0, "robust_mode": 0}
-        probe = copy.deepcopy(self.est)
-        tau_hat, tm, mode = probe.step(theta_meas, q_meas, current)
-        return {"tau_hat": tau_hat, "tau_meas": tm, "robust_mode": int(mode)}
+        # one sample of the native step on copies of the arrays (the same machine code as
+        # the steps), a step of h_s validated there
+        probe = NativeStep.make(self._own.address, self.est._p, self.est._s.copy(),  # noqa: SLF001
+                                [0, 1, 2], [3, 4])
+        probe.validated(self.h_s, 1)
+        io = np.array([theta_meas, q_meas, current, 0.0, 0.0])
+        probe.caller(io)()
+        return {"tau_hat": float(io[3]), "tau_meas": float(io[4]),
+                "robust_mode": int(probe.s[S_MODE])}
 
     def outputs(self) -> dict[str, float]:
         e = self.est
@@ -116,3 +179,29 @@ class EstimatorStepper:
             return
         for k, v in values.items():
             setattr(target, k, v)
+
+
+@cache
+def _native_estimator():
+    """The estimator's native step, a numba ``cfunc`` (compiled, or loaded from numba's cache,
+    at the first call; the cache keeps it, and its machine code, alive)."""
+
+    @nb.cfunc(SIGNATURE, cache=True)
+    def native_estimator(pp, sp, cp, io, t, h):  # noqa: ARG001 - t: the C signature's
+        """:meth:`EstimatorStepper.advance` on the buffer ``io``: ``cp`` holds the validated
+        step, its sample count and the slots of ``NATIVE_INPUTS`` then ``NATIVE_OUTPUTS``."""
+        if h != cp[CTX_H]:
+            return DECLINED
+        th = io[int(cp[CTX_SLOTS])]
+        qm = io[int(cp[CTX_SLOTS + 1])]
+        cur = io[int(cp[CTX_SLOTS + 2])]
+        if not (math.isfinite(th) and math.isfinite(qm) and math.isfinite(cur)):
+            return DECLINED
+        p = nb.carray(pp, _N_P)
+        s = nb.carray(sp, _N_S)
+        _step(p, s, int(cp[CTX_N]), th, qm, cur)
+        io[int(cp[CTX_SLOTS + 3])] = s[S_TAU_HAT]
+        io[int(cp[CTX_SLOTS + 4])] = s[S_TAU_MEAS]
+        return STEPPED
+
+    return native_estimator

@@ -26,6 +26,7 @@ from the buffer when it needs them and writes its outputs there (:class:`ValueBu
 from __future__ import annotations
 
 import ctypes
+import math
 import os
 import sys
 from abc import ABCMeta, abstractmethod
@@ -53,6 +54,7 @@ def declare(slave: Fmi2Slave, ports: Iterable[Port],
     slave._mrm_in = {}  # vr -> attribute of a Real input (fast_set_real)
     slave._mrm_out = {}  # vr -> attribute of a Real output kept as an attribute (fast_get_real)
     slave._mrm_fixed = {}  # vr -> name, for what a host may not set after initialization
+    slave._mrm_outputs = {}  # vr -> name, for what a host may never set (the outputs)
     io: dict[int, tuple[bool, Callable[[Any], float], str]] = {}  # Real ports, for the buffer
     for p in ports:
         kind = Integer if p.type == "Integer" else Real
@@ -74,6 +76,8 @@ def declare(slave: Fmi2Slave, ports: Iterable[Port],
         slave.register_variable(var)
         if p.causality != "input":
             slave._mrm_fixed[var.value_reference] = f"{p.name} is {_ARTICLE[p.causality]}"
+        if p.causality == "output":
+            slave._mrm_outputs[var.value_reference] = f"{p.name} is {_ARTICLE[p.causality]}"
         if p.type == "Real" and p.causality == "input":
             slave._mrm_in[var.value_reference] = p.name
             io[var.value_reference] = (True, attrgetter(p.name), p.name)
@@ -93,14 +97,19 @@ class _Offer(ctypes.Structure):
                 ("vrs", ctypes.POINTER(ctypes.c_uint32)),
                 ("is_input", ctypes.POINTER(ctypes.c_ubyte)),
                 ("values", ctypes.POINTER(ctypes.c_double)), ("served", ctypes.c_int32),
-                ("step_func", ctypes.c_void_p), ("step_self", ctypes.c_void_p)]
+                ("step_func", ctypes.c_void_p), ("step_self", ctypes.c_void_p),
+                ("kernel", ctypes.c_void_p), ("k_p", ctypes.c_void_p),
+                ("k_s", ctypes.c_void_p), ("k_ctx", ctypes.c_void_p)]
 
 
 #: the layout of :class:`_Offer` this module reads (``OFFER_VERSION`` in ``shim.c.in``)
-OFFER_VERSION = 1
+OFFER_VERSION = 2
 #: set to 0, the slaves decline the shim's value buffer (every call goes through pythonfmu, as
 #: before the buffer; for comparing the two paths)
 ENV_BUFFER = "MRM_COSIM_SHIM_BUFFER"
+#: set to 0, the slaves that accept the buffer do not hand the shim their native step
+#: (``mrm_cosim.native_step``): every step enters Python (for comparing the two paths)
+ENV_NATIVE = "MRM_COSIM_NATIVE_STEP"
 
 
 class ValueBuffer:
@@ -114,13 +123,15 @@ class ValueBuffer:
     slave left in a reference cycle until the next garbage collection never touches it again).
     """
 
-    __slots__ = ("values", "array", "inputs", "outputs", "slot", "_plain", "_attrs")
+    __slots__ = ("values", "array", "inputs", "outputs", "slot", "offer", "_plain", "_attrs")
 
     def __init__(self, values: ctypes.Array, layout: list[tuple[int, bool]],
                  io: Mapping[int, tuple[bool, Callable[[Any], float], str]],
-                 owner: type) -> None:
+                 owner: type, offer: _Offer | None = None) -> None:
         import numpy as np
 
+        #: the shim's offer (its memory is the shim's instance record), for the native step
+        self.offer = offer
         self.values = memoryview(values).cast("B").cast("d")
         self.array = np.frombuffer(values, dtype=np.float64)
         #: (attribute, slot) of each input; (slot, reader) of each output
@@ -146,6 +157,25 @@ class ValueBuffer:
         else:
             for name, i in self.inputs:
                 setattr(slave, name, v[i])
+
+    def pull_outputs(self, slave: Any) -> None:
+        """The outputs' values in the buffer onto ``slave``'s attributes (after native steps,
+        which write the buffer only; outputs served by getters are the slave's to refresh)."""
+        if self._attrs is not None:
+            v = self.values
+            for i, name in self._attrs:
+                setattr(slave, name, v[i])
+
+    def arm(self, native: Any) -> bool:
+        """Hand the shim a native step (:class:`mrm_cosim.native_step.NativeStep`): from now
+        on its ``fmi2DoStep`` calls it on this buffer, and enters Python only when it declines.
+        False (nothing handed) without an offer."""
+        o = self.offer
+        if o is None:
+            return False
+        o.k_p, o.k_s, o.k_ctx = native.pointers()
+        o.kernel = native.address
+        return True
 
     def push(self, slave: Any) -> None:
         """``slave``'s output values into the buffer."""
@@ -209,7 +239,7 @@ def attach_buffer(slave: Fmi2Slave, io: Mapping[int, tuple[bool, Callable[[Any],
     if layout != sorted((vr, is_in) for vr, (is_in, _, _) in io.items()):
         return None
     values = (ctypes.c_double * o.n).from_address(ctypes.addressof(o.values.contents))
-    buf = ValueBuffer(values, layout, io, type(slave))
+    buf = ValueBuffer(values, layout, io, type(slave), o)
     for name, i in buf.inputs:
         values[i] = getattr(slave, name)
     buf.push(slave)
@@ -219,6 +249,13 @@ def attach_buffer(slave: Fmi2Slave, io: Mapping[int, tuple[bool, Callable[[Any],
     o.served = 1
     return buf
 
+
+#: the longest communication step of an FMU with a sample period, in sample periods: 100 s of
+#: model time at the default 1 ms (docs/fmu_errors.md)
+MAX_SAMPLES_PER_STEP = 100_000
+#: a step must start at the end of the last one to this relative tolerance (of max(1 s, |t|));
+#: ``TIME_TOLERANCE`` in ``shim.c.in``
+TIME_TOLERANCE = 1e-9
 
 #: per-instance start values in an FMU's resources (``mrm_cosim.cosim.ssp``: an SSP carries one
 #: FMU per instance, so that hosts that ignore SSP parameter bindings still run the scenario)
@@ -370,8 +407,45 @@ class FaultHandling:
 
     FMI = "fmi2"
     ERROR: Any = Fmi2Status.error
+    #: vr -> "<name> is an output": never set by the host (``declare``)
+    _mrm_outputs: Mapping[int, str] = {}
+    #: the end of the last step, where the next must start (None: not known, no check); kept
+    #: here for FMUs without the native shim, which checks it itself
+    _mrm_time: float | None = None
+    #: the longest communication step (s) the core runs (:meth:`limit_step`)
+    _mrm_max_step = float("inf")
+
+    def limit_step(self, sample_period: float) -> None:
+        """Refuse communication steps of more than :data:`MAX_SAMPLES_PER_STEP` sample
+        periods: one ``fmi2DoStep`` runs that many samples before it returns, so a huge step
+        would hang the host (docs/fmu_errors.md)."""
+        self._mrm_max_step = MAX_SAMPLES_PER_STEP * float(sample_period)
+        self._mrm_period = float(sample_period)
     #: the shim's value buffer, if accepted (:func:`attach_buffer`; FMI 2 only)
     _mrm_buf: ValueBuffer | None = None
+    #: the native step handed to the shim (:meth:`native_step`), kept alive here
+    _mrm_native: Any = None
+
+    def native_step(self, buf: ValueBuffer) -> Any:
+        """The core's native step on the shim's buffer ``buf`` (a
+        :class:`mrm_cosim.native_step.NativeStep`), or None (the default: every step enters
+        Python). Called once, after a successful initialization (the parameters are fixed)."""
+        return None
+
+    def _mrm_arm(self, buf: ValueBuffer) -> None:
+        if os.environ.get(ENV_NATIVE, "1").strip() == "0":
+            return
+        try:
+            native = self.native_step(buf)
+            if native is not None and buf.arm(native):
+                self._mrm_native = native
+        except Exception as exc:  # noqa: BLE001 - a core without it steps in Python
+            self.log(one_line(f"native step not used: {_describe(exc)}"), Fmi2Status.warning)
+
+    def _mrm_refresh(self, buf: ValueBuffer) -> None:
+        """After native steps the buffer holds the outputs: the attributes get them back before
+        Python may write the buffer from them."""
+        buf.pull_outputs(self)
 
     def write_buffer(self, buf: ValueBuffer) -> None:
         """Write the outputs into the shim's buffer (a subclass may do it faster)."""
@@ -402,6 +476,8 @@ class FaultHandling:
             self.fail(f"initialization failed: {_describe(exc)}")
         if buf is not None:
             self._sync_out(buf)
+            if self._core is not None and self._mrm_error is None:
+                self._mrm_arm(buf)
 
     def do_step(self, current_time, step_size) -> bool:
         """One communication step of :meth:`step`; False in the error state or on failure."""
@@ -411,9 +487,25 @@ class FaultHandling:
         if self._core is None:
             self.fail(f"{self.FMI}DoStep before {self.FMI}ExitInitializationMode")
             return False
+        if step_size > self._mrm_max_step:
+            self.fail(f"{self.FMI}DoStep from t = {current_time:.6g} s: communication step "
+                      f"{step_size!r} s is longer than {MAX_SAMPLES_PER_STEP} sample periods of "
+                      f"{self._mrm_period!r} s (the bound of one step; make several); nothing "
+                      "done")
+            return False
         buf = self._mrm_buf
+        t0 = self._mrm_time
+        if buf is None and t0 is not None:
+            # without the shim's buffer (the shim, when there is one, checked it before)
+            if not abs(current_time - t0) <= TIME_TOLERANCE * max(1.0, abs(t0)):
+                self.fail(f"{self.FMI}DoStep at t = {current_time!r} s refused: the FMU is at "
+                          f"t = {t0!r} s (currentCommunicationPoint must be the end of the last "
+                          "step, or the start time); nothing done")
+                return False
         try:
             if buf is not None:
+                if self._mrm_native is not None:
+                    self._mrm_refresh(buf)
                 buf.pull(self)
             msg = self.step(current_time, step_size)
         except Exception as exc:  # noqa: BLE001
@@ -421,6 +513,8 @@ class FaultHandling:
         if buf is not None:  # also after a failure: the outputs as the step left them
             self._sync_out(buf)
         if msg is None:
+            if t0 is not None:
+                self._mrm_time = current_time + step_size
             return True
         self.fail(msg)
         return False
@@ -428,14 +522,16 @@ class FaultHandling:
     def _set(self, setter: Callable, kind: str, vrs: list[int], values: list) -> None:
         """``setter(self, vrs, values)``, refused after initialization for parameters and
         outputs (FMI 2.0 4.2.4; FMI 3.0 the same), any failure logged."""
+        if self._mrm_native is not None:
+            self._mrm_refresh(self._mrm_buf)
         try:
-            if self._mrm_initialized:
-                fixed = self._mrm_fixed
-                refused = [fixed[vr] for vr in vrs if vr in fixed]
-                if refused:
-                    self.fail(f"{self.FMI}Set{kind} refused after initialization: "
-                              f"{', '.join(refused)}")
-                    return
+            init = self._mrm_initialized
+            fixed = self._mrm_fixed if init else self._mrm_outputs
+            refused = [fixed[vr] for vr in vrs if vr in fixed]
+            if refused:
+                self.fail(f"{self.FMI}Set{kind} refused {'after' if init else 'before'} "
+                          f"initialization: {', '.join(refused)}")
+                return
             setter(self, vrs, values)
         except Exception as exc:  # noqa: BLE001 - an unknown reference, a wrong type
             self.fail(f"{self.FMI}Set{kind} failed: {_describe(exc)}")
@@ -495,8 +591,11 @@ class MrmSlave(FaultHandling, Fmi2Slave, metaclass=_DefinedOnce):
 
     def set_real(self, vrs, values):
         # the hot path (several calls per step): _set's checks inlined, one frame fewer
+        if self._mrm_native is not None:
+            self._mrm_refresh(self._mrm_buf)
         try:
-            if self._mrm_initialized and not self._mrm_fixed.keys().isdisjoint(vrs):
+            if not (self._mrm_fixed if self._mrm_initialized
+                    else self._mrm_outputs).keys().isdisjoint(vrs):
                 self._set(fast_set_real, "Real", vrs, values)  # refuses and logs
                 return
             fast_set_real(self, vrs, values)
@@ -539,9 +638,14 @@ class MrmSlave(FaultHandling, Fmi2Slave, metaclass=_DefinedOnce):
         # the model's clock starts at the host's start time (what time-dependent terms, e.g.
         # the friction_drift effect, see); read by start()
         try:
-            self._mrm_start_time = float(start_time)
+            t0 = float(start_time)
         except (TypeError, ValueError):
-            self._mrm_start_time = 0.0
+            t0 = math.nan
+        if not math.isfinite(t0):  # the shim, when there is one, refused it before
+            self.fail(f"fmi2SetupExperiment refused: startTime = {start_time!r} is not a finite "
+                      "number; nothing set")
+            return
+        self._mrm_start_time = self._mrm_time = t0
 
     def enter_initialization_mode(self):
         pass

@@ -50,7 +50,8 @@ _HANDWRITTEN = {"fmi2GetTypesPlatform", "fmi2GetVersion", "fmi2Instantiate", "fm
                 "fmi2SetDebugLogging", "fmi2EnterInitializationMode",
                 "fmi2ExitInitializationMode", "fmi2Terminate", "fmi2Reset", "fmi2DoStep",
                 "fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean", "fmi2SetString",
-                "fmi2GetReal", "fmi2GetBooleanStatus", "fmi2GetRealStatus"}
+                "fmi2GetReal", "fmi2GetBooleanStatus", "fmi2GetRealStatus",
+                "fmi2SetupExperiment"}
 
 #: the FMU-state functions: refused with fmi2Error (the FMUs declare canGetAndSetFMUstate and
 #: canSerializeFMUstate false; pythonfmu's binary returns fmi2OK from them and restores nothing)
@@ -168,7 +169,8 @@ def set_rules(model_description: bytes | str) -> dict[str, list[tuple[int, int, 
     """When the host may set each variable of ``modelDescription.xml``: for each FMI type,
     ``(value reference, MAY_* flags, "<name> is <what>")`` (FMI 2.0 co-simulation: before and
     in initialization mode a non-constant variable with ``initial`` exact, and approx before it;
-    an input at any time; after initialization only inputs and tunable parameters).
+    an input at any time; after initialization only inputs and tunable parameters), except that
+    an output is never set (it is the FMU's to compute, whatever its ``initial``).
     Enumerations are Integers."""
     from xml.etree import ElementTree as ET
 
@@ -187,7 +189,11 @@ def set_rules(model_description: bytes | str) -> dict[str, list[tuple[int, int, 
             flags, what = 0, "a constant"
         elif causality == "input":
             flags, what = MAY_INSTANTIATED | MAY_INIT | MAY_STEP, "an input"
-        elif causality == "independent":
+        elif causality in ("independent", "output"):
+            # an output is computed by the FMU: its value is never the host's to set (the
+            # project's outputs are declared initial="exact" only for fmpy's validation,
+            # pythonfmu issue 193; their start values are not inputs of the models, a set
+            # value would be dropped: docs/fmu_errors.md)
             flags, what = 0, _WHAT[causality]
         else:
             flags = {"exact": MAY_INSTANTIATED | MAY_INIT, "approx": MAY_INSTANTIATED}.get(
@@ -329,7 +335,7 @@ def compile_shim(real_library: str, out: Path, cc: str | None = None,
         src = Path(tmp) / "shim.c"
         src.write_text(generate(real_library, lib, sys.executable, header_dir, model_description))
         cmd = [*cc.split(), "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-Wall",
-               "-I", str(header_dir), "-o", str(out), str(src), "-ldl", "-lpthread"]
+               "-I", str(header_dir), "-o", str(out), str(src), "-ldl", "-lpthread", "-lm"]
         r = subprocess.run(cmd, capture_output=True, text=True)
         if r.returncode != 0:
             raise RuntimeError(f"{' '.join(cmd)} failed:\n{r.stdout}{r.stderr}")
