@@ -35,3 +35,7 @@ class TrajectoryGenerator(MrmSlave):
     def step(self, current_time, step_size):
         self._core.write_outputs(self, current_time + step_size)
         return None
+
+    def native_step(self, buf):
+        # the shim then writes the reference into its buffer without entering Python
+        return self._core.native_step(buf.slot)

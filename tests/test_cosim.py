@@ -118,6 +118,32 @@ def test_byte_identical_results_twice(smoke, tmp_path):
     assert list(back)[0] == "time" and len(back["time"]) == 301
 
 
+def test_the_closed_loop_is_the_same_with_native_steps_python_steps_and_no_buffer(fmus,
+                                                                                 monkeypatch):
+    """The paper's 2-DOF closed loop (two estimators and two controllers, each an interleaved
+    pair of instances of one FMU, and the trajectory generator, whose steps the shim runs
+    natively: docs/native_hosts.md) gives the same results to the last bit with the native
+    steps, with every step in Python (MRM_COSIM_NATIVE_STEP=0) and without the shim's buffer
+    (MRM_COSIM_SHIM_BUFFER=0), in both stepping orders."""
+    paper = load_scenario(SCEN / "paper_2dof.toml", fmu_dir=fmus)
+    runs = {}
+    for key, buffer, native in (("native", "1", "1"), ("python", "1", "0"),
+                                ("forwarded", "0", "1")):
+        monkeypatch.setenv("MRM_COSIM_SHIM_BUFFER", buffer)
+        monkeypatch.setenv("MRM_COSIM_NATIVE_STEP", native)
+        for alg in ("jacobi", "gauss-seidel"):
+            runs[key, alg] = Master(paper, algorithm=alg, stop_time=0.4).run()
+    for alg in ("jacobi", "gauss-seidel"):
+        ref = runs["native", alg]
+        assert not ref.stopped and len(ref.time) == 401
+        assert np.ptp(ref.columns["controller_1.tau_cmd"]) > 0  # the loop moves
+        for key in ("python", "forwarded"):
+            got = runs[key, alg]
+            assert set(got.columns) == set(ref.columns)
+            for name, col in ref.columns.items():
+                np.testing.assert_array_equal(got.columns[name], col, err_msg=f"{key} {name}")
+
+
 def test_gauss_seidel_equals_monolithic_loop(smoke_runs):
     """Gauss-Seidel in the derived order (estimator, controller, plant, trajectory) sees, at
     every communication point t_k, the sensors and the reference of t_k and drives the plant

@@ -7,6 +7,7 @@ between them and pythonfmu. No FMI import here.
 
 from __future__ import annotations
 
+import ctypes
 import math
 from functools import cache
 from typing import Any
@@ -16,7 +17,16 @@ import numpy as np
 
 from mrm_cosim.controller.law import _N_P, _N_S, S_Q_FB, S_R, JointController, _law
 from mrm_cosim.controller.params import ControllerParams
-from mrm_cosim.native_step import CTX_H, CTX_N, CTX_SLOTS, DECLINED, SIGNATURE, STEPPED, NativeStep
+from mrm_cosim.native_step import (
+    _C_TYPE,
+    CTX_H,
+    CTX_N,
+    CTX_SLOTS,
+    DECLINED,
+    SIGNATURE,
+    STEPPED,
+    NativeStep,
+)
 from mrm_cosim.params import ParameterError
 from mrm_cosim.ports import (
     CONTROLLER_INPUTS,
@@ -25,7 +35,13 @@ from mrm_cosim.ports import (
     Port,
     trajectory_outputs,
 )
-from mrm_cosim.trajectory import N_JOINTS, SinusoidTrajectory, joint_count, trajectory_params
+from mrm_cosim.trajectory import (
+    N_COMP,
+    N_JOINTS,
+    SinusoidTrajectory,
+    joint_count,
+    trajectory_params,
+)
 
 
 def _finite(values: dict[str, Any]) -> None:
@@ -152,13 +168,39 @@ def _native_law():
 
 
 class TrajectoryCore:
-    """The reference generator of ``params.n`` joints with named outputs."""
+    """The reference generator of ``params.n`` joints with named outputs.
+
+    The outputs are evaluated by a native step (:meth:`native_step`, a numba ``cfunc`` of the
+    sums of :class:`~mrm_cosim.trajectory.SinusoidTrajectory`), called here on a buffer of this
+    object's own and by the FMU's native shim on its value buffer: the same machine code on
+    every path (:class:`ControllerCore`). It evaluates at ``t + h`` and never declines (the
+    reference has no sample period and no inputs).
+    """
 
     def __init__(self, params: Any) -> None:
         self.traj = SinusoidTrajectory(params)
         n = self.traj.n
         #: output names per joint, (q_d_i, q_d_dot_i, q_d_ddot_i)
         self._names = [(f"q_d_{i}", f"q_d_dot_{i}", f"q_d_ddot_{i}") for i in range(1, n + 1)]
+        # the parameter array of the native step: t_ramp, n, then per joint its offset, its
+        # number of components and their (amplitude, angular frequency, phase), as the
+        # Python evaluation keeps them (components of amplitude 0 left out)
+        p = np.zeros(_TRAJ_HEAD + n * _TRAJ_STRIDE)
+        p[0], p[1], p[2] = self.traj.p.t_ramp, n, 2.0
+        for i, (off, comp) in enumerate(self.traj._comp):  # noqa: SLF001
+            b = _TRAJ_HEAD + i * _TRAJ_STRIDE
+            p[b], p[b + 1] = off, len(comp)
+            for k, c in enumerate(comp):
+                p[b + 2 + 3 * k:b + 5 + 3 * k] = c
+        self._p = p
+        self._io = np.zeros(3 * n)
+        self._iov = memoryview(self._io)
+        self._own = NativeStep.make(_native_trajectory().address, p, p, [],
+                                    list(range(3 * n)))
+        self._fn = _C_TYPE(self._own.address)
+        self._args = [ctypes.c_void_p(a) for a in (*self._own.pointers(), self._io.ctypes.data)]
+        self._zero = ctypes.c_double(0.0)
+        self._native: NativeStep | None = None
 
     @staticmethod
     def ports(n: int = N_JOINTS) -> list[Port]:
@@ -178,9 +220,71 @@ class TrajectoryCore:
         return cls(trajectory_params(n).from_values(values))
 
     def write_outputs(self, io: Any, t: float) -> None:
-        j = self.traj.joint
-        for i, (q, v, a) in enumerate(self._names, 1):
-            x = j(i, t)
-            setattr(io, q, x[0])
-            setattr(io, v, x[1])
-            setattr(io, a, x[2])
+        """The reference at ``t`` onto the attributes of ``io`` (the native step at ``t + 0``)."""
+        self._fn(*self._args, ctypes.c_double(t), self._zero)
+        v = self._iov
+        for k, (q, d, a) in enumerate(self._names):
+            setattr(io, q, v[3 * k])
+            setattr(io, d, v[3 * k + 1])
+            setattr(io, a, v[3 * k + 2])
+
+    def native_step(self, slot: dict[str, int]) -> NativeStep:
+        """The outputs at ``t + h`` written by C into a buffer of the ports' values (``slot``:
+        port name -> index), :mod:`mrm_cosim.native_step`."""
+        if self._native is None:
+            self._native = NativeStep.make(self._own.address, self._p, self._p, [],
+                                           [slot[x] for names in self._names for x in names])
+        return self._native
+
+
+#: the native trajectory's parameter array: t_ramp, n, the exponent 2 of the ramp's
+#: ``(1 - u) ** 2`` (read at run time, so that the compiler calls ``pow`` as Python does instead
+#: of folding it into ``x * x``: the two differ in the last bit for some ``u``), then per joint
+#: offset, count and N_COMP (amplitude, angular frequency, phase)
+_TRAJ_HEAD = 3
+_TRAJ_STRIDE = 2 + 3 * N_COMP
+
+
+@cache
+def _native_trajectory():
+    """The trajectory's native step, a numba ``cfunc`` (see :func:`_native_law`)."""
+
+    @nb.cfunc(SIGNATURE, cache=True)
+    def native_trajectory(pp, sp, cp, io, t, h):  # noqa: ARG001 - sp: the C signature's
+        """:meth:`SinusoidTrajectory.joint` of every joint at ``t + h`` into ``io`` (the slots
+        of q_d_i, q_d_dot_i, q_d_ddot_i after the two context values), the same operations
+        in the same order as the Python evaluation."""
+        tt = t + h
+        tr = pp[0]
+        if tr <= 0.0 or tt >= tr:
+            s, ds, dds = 1.0, 0.0, 0.0
+        elif tt <= 0.0:
+            s, ds, dds = 0.0, 0.0, 0.0
+        else:
+            u = tt / tr
+            u2 = u * u
+            s = u2 * u * (10.0 - 15.0 * u + 6.0 * u2)
+            ds = 30.0 * u2 * math.pow(1.0 - u, pp[2]) / tr
+            dds = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / (tr * tr)
+        for i in range(int(pp[1])):
+            b = _TRAJ_HEAD + i * _TRAJ_STRIDE
+            g = pp[b]
+            dg = 0.0
+            ddg = 0.0
+            for k in range(int(pp[b + 1])):
+                a = pp[b + 2 + 3 * k]
+                w = pp[b + 3 + 3 * k]
+                ph = pp[b + 4 + 3 * k]
+                sn = math.sin(w * tt + ph)
+                cs = math.cos(w * tt + ph)
+                g += a * sn
+                dg += a * w * cs
+                ddg -= a * w * w * sn
+            o = CTX_SLOTS + 3 * i
+            io[int(cp[o])] = s * g
+            io[int(cp[o + 1])] = ds * g + s * dg
+            io[int(cp[o + 2])] = dds * g + 2.0 * ds * dg + s * ddg
+        return STEPPED
+
+    return native_trajectory
+
