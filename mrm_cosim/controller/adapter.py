@@ -111,16 +111,16 @@ class ControllerCore:
             if self._native is not None:
                 self._native.validated(h, n)
         u = (io.theta_meas, io.q_meas, io.tau_hat, io.q_d, io.q_d_dot, io.q_d_ddot)
-        f = math.isfinite
-        if not (f(u[0]) and f(u[1]) and f(u[2]) and f(u[3]) and f(u[4]) and f(u[5])):
-            return f"an input of the controller is not finite at t = {t:.6g} s: {u}"
         b = self._iov
         b[0], b[1], b[2], b[3], b[4], b[5] = u
-        self._run()  # STEPPED: the step and the inputs were checked above
-        io.tau_cmd = b[6]
-        io.r = b[7]
-        io.q_fb = b[8]
-        return None
+        # the native step checks the inputs itself: with the step validated above, it declines
+        # only an input that is not finite
+        if self._run() == STEPPED:
+            io.tau_cmd = b[6]
+            io.r = b[7]
+            io.q_fb = b[8]
+            return None
+        return f"an input of the controller is not finite at t = {t:.6g} s: {u}"
 
     def native_step(self, slot: dict[str, int]) -> NativeStep:
         """:meth:`advance` callable from C on a buffer of the ports' values (``slot``: port name

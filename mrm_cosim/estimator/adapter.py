@@ -127,18 +127,19 @@ class EstimatorStepper:
             self._own.validated(h, n)
             if self._native is not None:
                 self._native.validated(h, n)
-        if not (math.isfinite(theta_meas) and math.isfinite(q_meas) and math.isfinite(current)):
-            return (
-                f"estimator input not finite at t = {t:.6g} s: theta_meas = {theta_meas}, "
-                f"q_meas = {q_meas}, current = {current}"
-            )
         b = self._iov
         b[0] = theta_meas
         b[1] = q_meas
         b[2] = current
-        self._run()  # STEPPED: the step and the inputs were checked above
-        self._last = (b[3], b[4], int(self._sv[S_MODE]))
-        return None
+        # the native step checks the inputs itself: with the step validated above, it declines
+        # only an input that is not finite
+        if self._run() == STEPPED:
+            self._last = (b[3], b[4], int(self._sv[S_MODE]))
+            return None
+        return (
+            f"estimator input not finite at t = {t:.6g} s: theta_meas = {theta_meas}, "
+            f"q_meas = {q_meas}, current = {current}"
+        )
 
     def native_step(self, slot: dict[str, int]) -> NativeStep:
         """:meth:`advance` callable from C on a buffer of the ports' values (``slot``: port name
