@@ -76,6 +76,8 @@ TRAIN_ARMS: dict[str, ArmParams] = {
 }
 TEST_SEEDS = (1, 2, 3)
 TRAIN_SEEDS = (101, 102, 103)
+#: the largest seed (the synthetic runs' ``seed`` parameter is below 2**53)
+SEED_MAX = 2**53 - 1
 PAYLOAD = 1.0  # kg, picked up at half time in the payload_change runs
 BUTTER_F = tuple(float(f) for f in range(2, 51))  # Hz, the issue's grid
 WIDE_F = (1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 7.0, 10.0, 15.0, 20.0, 30.0, 50.0, 70.0, 100.0, 150.0,
@@ -178,6 +180,33 @@ def tune(cases: list, jobs: int) -> None:
         print(f"  method {m} {dict(kw)}: median {np.median(r):.3f}, max {max(r):.3f}")
 
 
+def check_args(args: argparse.Namespace) -> str | None:
+    """The first problem of the command line, before any run (None: none)."""
+    if args.seeds < 1:
+        return f"--seeds {args.seeds}: must be at least 1"
+    if not (math.isfinite(args.duration) and args.duration >= 1.0):
+        return f"--duration {args.duration:g}: must be a finite number of seconds >= 1"
+    if args.first_seed is not None:
+        last = args.first_seed + args.seeds - 1
+        if args.first_seed < 0 or last > SEED_MAX:
+            return (f"--first-seed {args.first_seed} with --seeds {args.seeds}: the seeds must "
+                    f"lie in [0, {SEED_MAX}]")
+        used = sorted(set(range(args.first_seed, last + 1)) & set(TEST_SEEDS + TRAIN_SEEDS))
+        if used:
+            return (f"--first-seed {args.first_seed} with --seeds {args.seeds}: seed(s) "
+                    f"{', '.join(map(str, used))} belong to the test or training set, not fresh")
+    if args.write is not None:
+        existed = args.write.exists()
+        try:  # opened for appending: nothing of an existing file is lost before the end
+            with open(args.write, "a"):
+                pass
+        except OSError as e:
+            return f"--write {args.write}: cannot be written ({e.strerror})"
+        if not existed:
+            args.write.unlink()
+    return None
+
+
 def table(rows: list[dict]) -> list[str]:
     out = [
         "| arm | excitation | seed | joint | tau_f RMS | best Butterworth (fc) | wide grid "
@@ -238,8 +267,9 @@ def main(argv: list[str] | None = None) -> int:
     arms = TEST_ARMS if args.set == "test" else TRAIN_ARMS
     if args.arms:
         arms = {k: arms[k] for k in args.arms.split(",")}
-    if args.seeds < 1:
-        print(f"--seeds {args.seeds}: must be at least 1", file=sys.stderr)
+    problem = check_args(args)
+    if problem:
+        print(f"estimator_crossval: {problem}", file=sys.stderr)
         return 2
     if args.first_seed is None:
         seeds = (TEST_SEEDS if args.set == "test" else TRAIN_SEEDS)[: args.seeds]
