@@ -51,6 +51,11 @@ LAMBDA_DT_STICK = 1.5
 #: ``eps_w gamma`` (see :func:`crossing_substeps`): the ``tanh`` of its friction turns over
 #: about 2 ``eps_w``, so a fast crossing is resolved in time, not only its pole
 CROSS_EPS = 3.0
+#: the most sub-steps the crossing floor asks for: a motor slammed through zero every sample
+#: (bang-bang commands, a diverging loop) would otherwise take up to the 10000 cap, 420 times
+#: the smooth run's cost on the reference arm at +-12 Nm (hostile pass, session 8); the
+#: bench arm's window needs 55 at most
+CROSS_MAX = 256
 
 
 @nb.njit(**HOT)
@@ -327,7 +332,11 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
 def crossing_substeps(dw: float, eps: float) -> int:
     """Sub-steps for a sample in which a motor reverses with the speed change ``dw`` (rad/s,
     motor side, over the sample), ``eps = eps_w gamma`` its ``tanh`` width in the same units:
-    at most :data:`CROSS_EPS` widths per sub-step.
+    at most :data:`CROSS_EPS` widths per sub-step, and at most :data:`CROSS_MAX` sub-steps:
+    beyond it (a motor slammed through zero by commands far above its torque) the crossing is
+    resolved less finely (reference arm, commands +-12 Nm switched every sample: 1.65e-3 rad
+    off a 1280-sub-step run, against 2.1e-6 uncapped at 20 times the cost; +-0.12 Nm, its
+    real limit, is not affected: 1.95e-5 rad).
 
     The friction floor (:func:`friction_substeps`) resolves the pole of a motor at zero speed;
     a motor driven fast through zero by its spring crosses the ``tanh`` in a fraction of a
@@ -340,8 +349,8 @@ def crossing_substeps(dw: float, eps: float) -> int:
     reversals"). Taken after the fact (``step_ws``), from the sample's own speed change.
     """
     m = abs(dw) / (CROSS_EPS * eps)
-    if not m < 10000.0:
-        return 10000
+    if not m < CROSS_MAX:
+        return CROSS_MAX
     return int(math.ceil(m))
 
 
