@@ -28,6 +28,10 @@ Usage::
 
     python benchmarks/estimator_crossval.py [--set test|train] [--duration 10] [--seeds 3]
         [--kinds sines_slow,chirp] [--jobs 2] [--write docs/estimator_crossval.md] [--tune]
+        [--first-seed 4]
+
+``--first-seed N`` runs the set's arms on seeds ``N, N+1, ...`` instead: fresh runs that no
+choice has seen, to check that the test set's figures are not a property of its three seeds.
 
 ``--set train --tune`` evaluates the grid of :data:`TUNE_GRID` on the training set (the
 defaults of ``EstimatorParams`` are its best median with a bounded worst case).
@@ -72,6 +76,8 @@ TRAIN_ARMS: dict[str, ArmParams] = {
 }
 TEST_SEEDS = (1, 2, 3)
 TRAIN_SEEDS = (101, 102, 103)
+#: the largest seed (the synthetic runs' ``seed`` parameter is below 2**53)
+SEED_MAX = 2**53 - 1
 PAYLOAD = 1.0  # kg, picked up at half time in the payload_change runs
 BUTTER_F = tuple(float(f) for f in range(2, 51))  # Hz, the issue's grid
 WIDE_F = (1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 7.0, 10.0, 15.0, 20.0, 30.0, 50.0, 70.0, 100.0, 150.0,
@@ -174,6 +180,33 @@ def tune(cases: list, jobs: int) -> None:
         print(f"  method {m} {dict(kw)}: median {np.median(r):.3f}, max {max(r):.3f}")
 
 
+def check_args(args: argparse.Namespace) -> str | None:
+    """The first problem of the command line, before any run (None: none)."""
+    if args.seeds < 1:
+        return f"--seeds {args.seeds}: must be at least 1"
+    if not (math.isfinite(args.duration) and args.duration >= 1.0):
+        return f"--duration {args.duration:g}: must be a finite number of seconds >= 1"
+    if args.first_seed is not None:
+        last = args.first_seed + args.seeds - 1
+        if args.first_seed < 0 or last > SEED_MAX:
+            return (f"--first-seed {args.first_seed} with --seeds {args.seeds}: the seeds must "
+                    f"lie in [0, {SEED_MAX}]")
+        used = sorted(set(range(args.first_seed, last + 1)) & set(TEST_SEEDS + TRAIN_SEEDS))
+        if used:
+            return (f"--first-seed {args.first_seed} with --seeds {args.seeds}: seed(s) "
+                    f"{', '.join(map(str, used))} belong to the test or training set, not fresh")
+    if args.write is not None:
+        existed = args.write.exists()
+        try:  # opened for appending: nothing of an existing file is lost before the end
+            with open(args.write, "a"):
+                pass
+        except OSError as e:
+            return f"--write {args.write}: cannot be written ({e.strerror})"
+        if not existed:
+            args.write.unlink()
+    return None
+
+
 def table(rows: list[dict]) -> list[str]:
     out = [
         "| arm | excitation | seed | joint | tau_f RMS | best Butterworth (fc) | wide grid "
@@ -221,6 +254,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", choices=("test", "train"), default="test")
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per run")
     ap.add_argument("--seeds", type=int, default=3, help="seeds per (arm, excitation)")
+    ap.add_argument("--first-seed", type=int, default=None,
+                    help="take the seeds from this one on instead of the set's (fresh runs of "
+                         "the set's arms that no choice has seen: a check, not a set to tune on)")
     ap.add_argument("--kinds", default=",".join(EXCITATIONS))
     ap.add_argument("--arms", default=None, help="comma-separated arm names (default: the set's)")
     ap.add_argument("--jobs", type=int, default=1)
@@ -231,7 +267,14 @@ def main(argv: list[str] | None = None) -> int:
     arms = TEST_ARMS if args.set == "test" else TRAIN_ARMS
     if args.arms:
         arms = {k: arms[k] for k in args.arms.split(",")}
-    seeds = (TEST_SEEDS if args.set == "test" else TRAIN_SEEDS)[: args.seeds]
+    problem = check_args(args)
+    if problem:
+        print(f"estimator_crossval: {problem}", file=sys.stderr)
+        return 2
+    if args.first_seed is None:
+        seeds = (TEST_SEEDS if args.set == "test" else TRAIN_SEEDS)[: args.seeds]
+    else:
+        seeds = tuple(range(args.first_seed, args.first_seed + args.seeds))
     kinds = [k for k in args.kinds.split(",") if k]
     bad = sorted(set(kinds) - set(EXCITATIONS))
     if bad:
@@ -254,8 +297,10 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     cmd = ("python benchmarks/estimator_crossval.py " + " ".join(argv if argv is not None
                                                                  else sys.argv[1:])).strip()
+    which = (f"{args.set.upper()} set" if args.first_seed is None else
+             f"{args.set.upper()} set's arms on fresh seeds {seeds[0]}..{seeds[-1]}")
     head = [
-        f"{args.set.upper()} set: {len(cases)} runs ({len(arms)} arms x {len(kinds)} excitations x "
+        f"{which}: {len(cases)} runs ({len(arms)} arms x {len(kinds)} excitations x "
         f"{len(seeds)} seeds) of {args.duration:g} s, {len(rows)} joint cases, {wall:.0f} s wall.",
         "RMS errors vs the true tau_f (N.m) over the whole run; BW = best 2nd-order Butterworth "
         "(cutoff 2..50 Hz chosen with the truth per case and joint); wide grid = best "
@@ -274,7 +319,10 @@ def main(argv: list[str] | None = None) -> int:
                "describes the runs, the sets and the baseline). The estimators' constants were "
                "chosen on the training set (`--set train`: arms C, D, seeds 101..103) and the "
                "paper scenario's tracking (`T_adapt`, see `mrm_cosim/estimator/params.py`); "
-               f"this is the {args.set} set.", "", *arm_lines, "", *lines, ""]
+               f"this is the {args.set} set"
+               + ("." if args.first_seed is None else
+                  f"'s arms on seeds {seeds[0]}..{seeds[-1]}, which no choice has seen.")
+               , "", *arm_lines, "", *lines, ""]
         args.write.write_text("\n".join(doc))
         print(f"\nwrote {args.write}")
     return 0
