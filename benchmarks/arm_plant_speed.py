@@ -100,12 +100,13 @@ def _slave_loop(fmu: str, tau: np.ndarray) -> float:
 
 
 @nb.njit
-def _compiled(set_r, do, get_r, comp, vin, vout, tau, buf_out, n_in, n_out):
+def _compiled(set_r, do, get_r, comp, vin, vout, tau, buf_out, n_in, n_out, k0):
+    # k0: the sample the rows start at (the FMU refuses a step that is not at its time)
     for k in range(tau.shape[0]):
         row = tau[k]
         if set_r(comp, vin.ctypes.data, np.uintp(n_in), row.ctypes.data) > 1:
             return k
-        if do(comp, k * 1e-3, 1e-3, np.intc(1)) > 1:
+        if do(comp, (k0 + k) * 1e-3, 1e-3, np.intc(1)) > 1:
             return k
         if get_r(comp, vout.ctypes.data, np.uintp(n_out), buf_out.ctypes.data) > 1:
             return k
@@ -134,9 +135,9 @@ def _compiled_loop(fmu: str, tau: np.ndarray) -> float:
     f = s._functions  # noqa: SLF001 - the raw ctypes functions, as the master takes them
     args = (CFunction(f["fmi2SetReal"], SIG_IO), CFunction(f["fmi2DoStep"], SIG_DO),
             CFunction(f["fmi2GetReal"], SIG_IO), np.uintp(s.component), ins, outs)
-    _compiled(*args, np.ascontiguousarray(tau[:2]), np.zeros(2 * n_j), n_j, 2 * n_j)
+    _compiled(*args, np.ascontiguousarray(tau[:2]), np.zeros(2 * n_j), n_j, 2 * n_j, 0)
     t0 = time.perf_counter()
-    done = _compiled(*args, np.ascontiguousarray(tau[2:]), np.zeros(2 * n_j), n_j, 2 * n_j)
+    done = _compiled(*args, np.ascontiguousarray(tau[2:]), np.zeros(2 * n_j), n_j, 2 * n_j, 2)
     wall = time.perf_counter() - t0
     if done != tau.shape[0] - 2:
         raise RuntimeError(f"FMI call failed at step {done}")

@@ -70,13 +70,14 @@ def _slave_loop(fmu: str, tau: np.ndarray, n: int) -> float:
 
 
 @nb.njit
-def _compiled(set_r, do, get_r, comp, vin, vout, tau, buf_in, buf_out, n):
+def _compiled(set_r, do, get_r, comp, vin, vout, tau, buf_in, buf_out, n, k0):
+    # k0: the sample the loop starts at (the FMU refuses a step that is not at its time)
     for k in range(n):
-        buf_in[0] = tau[k, 0]
-        buf_in[1] = tau[k, 1]
+        buf_in[0] = tau[k0 + k, 0]
+        buf_in[1] = tau[k0 + k, 1]
         if set_r(comp, vin.ctypes.data, np.uintp(2), buf_in.ctypes.data) > 1:
             return k
-        if do(comp, k * 1e-3, 1e-3, np.intc(1)) > 1:
+        if do(comp, (k0 + k) * 1e-3, 1e-3, np.intc(1)) > 1:
             return k
         if get_r(comp, vout.ctypes.data, np.uintp(4), buf_out.ctypes.data) > 1:
             return k
@@ -93,15 +94,15 @@ def _compiled_loop(fmu: str, tau: np.ndarray, n: int) -> float:
     args = (CFunction(f["fmi2SetReal"], SIG_IO), CFunction(f["fmi2DoStep"], SIG_DO),
             CFunction(f["fmi2GetReal"], SIG_IO), np.uintp(s.component),
             np.array(ins, np.uint32), np.array(outs, np.uint32), np.ascontiguousarray(tau))
-    _compiled(*args, np.zeros(2), np.zeros(4), 2)  # compile
+    _compiled(*args, np.zeros(2), np.zeros(4), 2, 0)  # compile
     t0 = time.perf_counter()
-    done = _compiled(*args, np.zeros(2), np.zeros(4), n)
+    done = _compiled(*args, np.zeros(2), np.zeros(4), n - 2, 2)
     wall = time.perf_counter() - t0
-    if done != n:
+    if done != n - 2:
         raise RuntimeError(f"FMI call failed at step {done}")
     s.terminate()
     s.freeInstance()
-    return wall
+    return wall * n / (n - 2)  # per step as the other rows, which time all n
 
 
 NULL_SLAVE = '''
