@@ -225,3 +225,27 @@ def test_per_instance_fmus_carry_the_parameters_as_start_values(ssp, smoke):
             start = {sv.get("name"): sv[0].get("start") for sv in md.iter("ScalarVariable")}
             for k, v in comp.parameters.items():
                 assert float(start[k]) == float(v), (name, k)
+
+
+def test_ssp_errors_name_the_archive_and_a_nameless_system_is_read(ssp, tmp_path):
+    """A bad parameter in an unpacked SSP is reported against the archive's folder, not
+    against the last connection's start element (the loop over connections once reused the
+    path's name), and an ``ssd:SystemStructureDescription`` without ``name`` takes the folder's
+    name instead of failing with an AttributeError."""
+    from mrm_cosim.cosim.scenario import ScenarioError
+
+    d = tmp_path / "tampered"
+    with zipfile.ZipFile(ssp) as z:
+        z.extractall(d)
+    ssd = d / "SystemStructure.ssd"
+    tree = ET.parse(ssd)
+    del tree.getroot().attrib["name"]
+    tree.write(ssd, xml_declaration=True, encoding="utf-8")
+    assert load_ssp(d).name == "tampered"
+    text = ssd.read_text()
+    good = next(p for p in ET.parse(ssd).getroot().iter(f"{{{NS['ssv']}}}Real")
+                if p.get("value") not in (None, ""))
+    ssd.write_text(text.replace(f'value="{good.get("value")}"', 'value="nan"', 1))
+    with pytest.raises(ScenarioError, match="tampered") as info:
+        load_ssp(d)
+    assert "controller_2" not in str(info.value).split(":", 1)[0]

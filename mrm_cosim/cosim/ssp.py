@@ -403,14 +403,16 @@ def _read_ssd(src: Path, folder: Path, step: float | None) -> Scenario:
     conns = []
     to_system: list[tuple[str, str]] = []
     for c in system.iter(_q("ssd:Connection")):
-        src, dst = c.get("startElement", ""), c.get("endElement", "")
+        # (not ``src``: that is the archive's path, which the error messages name)
+        start_el, dst = c.get("startElement", ""), c.get("endElement", "")
         if not dst:  # to a connector of the system: an output of the whole system
-            if src:
-                to_system.append((src, c.get("startConnector", "")))
+            if start_el:
+                to_system.append((start_el, c.get("startConnector", "")))
             continue
-        if not src:  # from a system input: nothing drives it here, the FMU's start value holds
+        if not start_el:  # from a system input: nothing drives it, the FMU's start value holds
             continue
-        conns.append(Connection(src, c.get("startConnector", ""), dst, c.get("endConnector", "")))
+        conns.append(Connection(start_el, c.get("startConnector", ""), dst,
+                                c.get("endConnector", "")))
     de = root.find(_q("ssd:DefaultExperiment"))
     start = 0.0
     if de is not None and de.get("startTime") is not None:
