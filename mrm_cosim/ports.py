@@ -58,6 +58,9 @@ def plant_state_params(n: int) -> list[Port]:
 PLANT_INPUTS: list[Port] = plant_inputs(2)
 PLANT_OUTPUTS: list[Port] = plant_outputs(2)
 PLANT_STATE_PARAMS: list[Port] = plant_state_params(2)
+#: the most RK4 sub-steps per sample ``n_sub`` and ``n_coarse`` may be set to (the plants, the
+#: scenario check and the sweep check take it from here)
+N_SUB_MAX = 10000
 PLANT_INT_PARAMS: list[Port] = [
     Port("n_sub", "parameter", "1", "RK4 sub-steps per sample period h_s", "Integer", 10),
     Port("n_coarse", "parameter", "1",

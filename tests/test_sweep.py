@@ -85,6 +85,14 @@ def test_relative_spec_checks_the_scaled_range(smoke):
         parse_specs(["plant.k_f0=list(2000)", "plant.k_f0,plant.c_f=list(1)"], smoke)
 
 
+def test_sub_step_counts_are_checked_against_the_plants_cap(smoke):
+    # the plants refuse n_sub above N_SUB_MAX; the sweep said so only in failed rows, exit 0
+    with pytest.raises(SpecError, match=r"n_sub value 20000 is outside its allowed range "
+                                        r"\[1, 10000\]"):
+        parse_specs(["plant.n_sub=list(20000)"], smoke)
+    assert parse_specs(["plant.n_sub=list(10000)"], smoke)
+
+
 def test_plan_is_seeded_per_index_and_factorial(smoke):
     specs = parse_specs(["plant.k_f0=*uniform(0.7,1.3)", "plant.seed=randint(0,99)",
                          "controller_1.kind,controller_2.kind=list(0,1)",

@@ -437,6 +437,7 @@ def _plant_values(values: dict[str, float]) -> None:
     """The checks :meth:`PlantStepper.from_values` makes, without building a plant (which
     loads the compiled right-hand side: seconds, and not needed to export an SSP)."""
     from mrm_cosim.params import ALL_FIELDS, ParameterError, split
+    from mrm_cosim.ports import N_SUB_MAX
 
     for k, v in values.items():
         if not math.isfinite(float(v)):
@@ -444,9 +445,9 @@ def _plant_values(values: dict[str, float]) -> None:
     split({k: v for k, v in values.items() if k in ALL_FIELDS})
     for k, lo in (("n_sub", 1), ("n_coarse", 0)):
         v = values.get(k)
-        if v is not None and not (float(v) == int(v) and lo <= int(v) <= 10000):
+        if v is not None and not (float(v) == int(v) and lo <= int(v) <= N_SUB_MAX):
             raise ParameterError(f"parameter {k} = {v!r} is outside its allowed range (an "
-                                 f"integer) [{lo}, 10000]")
+                                 f"integer) [{lo}, {N_SUB_MAX}]")
 
 
 def _parameter_checker(model_identifier: str):

@@ -38,6 +38,7 @@ from mrm_cosim.plant.dynamics import N_COARSE, N_SUB
 from mrm_cosim.plant.model import DivergenceError
 from mrm_cosim.plant.stepper import BAD_INPUT, BAD_STEP, DIVERGED, NEED_NOISE, OK, step_problem
 from mrm_cosim.ports import (
+    N_SUB_MAX,
     PLANT_INT_PARAMS,
     Port,
     plant_inputs,
@@ -197,12 +198,12 @@ class ArmStepper:
                  t0: float = 0.0, n_coarse: int = N_COARSE) -> None:
         self.arm = arm.validate()
         n = self.n = arm.n
-        if not 1 <= int(n_sub) <= 10000:
+        if not 1 <= int(n_sub) <= N_SUB_MAX:
             raise ParameterError(f"parameter n_sub = {n_sub} is outside its allowed range "
-                                 "[1, 10000]")
-        if not 0 <= int(n_coarse) <= 10000:
+                                 f"[1, {N_SUB_MAX}]")
+        if not 0 <= int(n_coarse) <= N_SUB_MAX:
             raise ParameterError(f"parameter n_coarse = {n_coarse} is outside its allowed range "
-                                 "[0, 10000]")
+                                 f"[0, {N_SUB_MAX}]")
         lay = self._lay = layout(n)
         self.a = np.zeros(lay["size"])
         self.p = self.a[lay["p"]:lay["ws"]]

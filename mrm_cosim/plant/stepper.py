@@ -27,6 +27,7 @@ from mrm_cosim.plant.dynamics import N_COARSE, N_HINT, N_STATE, N_SUB, advance, 
 from mrm_cosim.plant.model import initial_state
 from mrm_cosim.plant.sensors import Sensors
 from mrm_cosim.ports import (
+    N_SUB_MAX,
     PLANT_INPUTS,
     PLANT_INT_PARAMS,
     PLANT_OUTPUTS,
@@ -154,12 +155,12 @@ class PlantStepper:
     def __init__(self, arm: ArmParams, effects: Effects, x0: np.ndarray, n_sub: int = N_SUB,
                  t0: float = 0.0, n_coarse: int = N_COARSE) -> None:
         self.arm, self.effects = arm.validate(), effects.validate()
-        if not 1 <= int(n_sub) <= 10000:
+        if not 1 <= int(n_sub) <= N_SUB_MAX:
             raise ParameterError(f"parameter n_sub = {n_sub} is outside its allowed range "
-                                 "[1, 10000]")
-        if not 0 <= int(n_coarse) <= 10000:
+                                 f"[1, {N_SUB_MAX}]")
+        if not 0 <= int(n_coarse) <= N_SUB_MAX:
             raise ParameterError(f"parameter n_coarse = {n_coarse} is outside its allowed range "
-                                 "[0, 10000]")
+                                 f"[0, {N_SUB_MAX}]")
         self.p = pack(arm, effects)
         self.n_sub = int(n_sub)
         self.n_coarse = int(n_coarse)

@@ -158,7 +158,9 @@ def _allowed(model: str, name: str) -> tuple[float, float, bool, bool, tuple | N
             vals = INT_FIELDS[name]
             return (min(vals), max(vals), False, False, tuple(vals))
     if model == "MRMPlant" and name in ("n_sub", "n_coarse"):
-        return (1.0 if name == "n_sub" else 0.0, math.inf, False, True, None)
+        from mrm_cosim.ports import N_SUB_MAX
+
+        return (1.0 if name == "n_sub" else 0.0, float(N_SUB_MAX), False, False, None)
     f = _param_fields(model).get(name)
     if f is None or "range" not in f.metadata:
         return None
