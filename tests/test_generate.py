@@ -313,3 +313,27 @@ def test_cli_refuses_an_ssp_output_name(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "writes a TOML scenario" in err, err
     assert not out.exists()
+
+
+def test_an_arm_plants_parameters_are_checked_before_a_run_or_a_sweep(fmus3, tmp_path):
+    # the scenario check knew only the 2-DOF plant's names: k_f0_3 = -1 on a 3-joint plant
+    # passed, and the FMU refused it at start (a failed sweep row, exit 0)
+    from mrm_cosim.sweep import SpecError, prepare_sweep
+
+    scen = tmp_path / "s3.toml"
+    write_scenario(ARMS / "example_3joint.toml", scen, fmu_dir=fmus3, stop_time=0.2)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(scen.read_text().replace(
+        "[components.plant.parameters]\n",
+        "[components.plant.parameters]\nk_f0_3 = -1.0\nm_2 = 0.0\n", 1))
+    with pytest.raises(ScenarioError, match=r"components.plant.parameters: plant parameters: "
+                                            r"2 problems: \[\[joint\]\] 3: k_f0 = -1.0 is "
+                                            r"outside its allowed range \(0, inf\); \[\[link\]\] "
+                                            r"2: m = 0.0 is outside"):
+        load_scenario(bad)
+    with pytest.raises(SpecError, match=r"\(1\) sample 1: components.plant.parameters: plant "
+                                        r"parameters: 1 problem: \[\[joint\]\] 3: k_f0 = -1.0"):
+        prepare_sweep(scen, ["plant.k_f0_3=list(2000,-1)"], out=tmp_path / "sw")
+    assert not (tmp_path / "sw").exists()
+    assert len(prepare_sweep(scen, ["plant.k_f0_3=*list(0.9,1.1)"],
+                             out=tmp_path / "sw").values) == 2

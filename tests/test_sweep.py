@@ -155,6 +155,37 @@ def test_metrics_of_a_known_run(smoke):
         assert m[f"sat_time_{j}"] == pytest.approx(0.1, abs=1.5e-3)
 
 
+def test_planned_values_get_every_check_the_fmus_make(smoke, fmu_dir, tmp_path):
+    # a filter above the Nyquist frequency of its sample period: each value is inside the
+    # field's own range, the pair is not; the FMU refused it at start, in a failed row, exit 0
+    out = tmp_path / "sw"
+    kw = dict(out=out, stop_time=T_STOP, fmu_dir=fmu_dir)
+    with pytest.raises(SpecError, match=r"^1 bad --vary specification: \(1\) sample 1: "
+                                        r"components.controller_1.parameters: parameter "
+                                        r"f_tau_lp = 900.0 Hz is outside its allowed range "
+                                        r"\(0, 500\) Hz \(Nyquist of h\)$"):
+        prepare_sweep(SMOKE, ["controller_1.f_tau_lp=list(3,900)"], **kw)
+    with pytest.raises(SpecError, match=r"f_min = 20.0 and f_max = 20.0: f_min must be below"):
+        prepare_sweep(SMOKE, ["estimator_1.f_min=list(1,20)", "estimator_1.f_max=list(20)"],
+                      **kw)
+    with pytest.raises(SpecError, match=r"sample 0: component controller_2 steps 0.001 s "
+                                        r"\(1 x 0.001 s\), not a whole multiple of its sample "
+                                        r"period h = 0.0007 s"):
+        prepare_sweep(SMOKE, ["controller_2.h=list(0.0007)"], **kw)
+    # random draws: every sample is checked; five are named, then how many more fail
+    with pytest.raises(SpecError) as ei:
+        prepare_sweep(SMOKE, ["controller_1.f_v=uniform(100,600)"], samples=40, seed=0, **kw)
+    p = ei.value.problems
+    n_bad = sum(v["controller_1.f_v"] >= 500 for v in plan(
+        parse_specs(["controller_1.f_v=uniform(100,600)"], smoke), 40, 0))
+    assert n_bad > 5 and len(p) == 6 and all("(Nyquist of h)" in m for m in p[:5])
+    assert p[5] == f"... and {n_bad - 5} more of the 40 samples fail these checks"
+    assert not out.exists()
+    # a normal draw is unbounded: checked at its mean, a draw beyond fails its own row
+    assert len(prepare_sweep(SMOKE, ["controller_1.f_v=normal(400,200)"], samples=3,
+                             **kw).values) == 3
+
+
 def test_a_drawn_value_outside_its_range_is_a_failed_row(smoke):
     from mrm_cosim.sweep.engine import _sha256
 
@@ -165,6 +196,12 @@ def test_a_drawn_value_outside_its_range_is_a_failed_row(smoke):
     assert row["status"] == "failed" and row["index"] == 3
     assert "plant: parameter m_p = -0.1 is outside its allowed range [0, inf)" in row["error"]
     assert math.isnan(row["wall_time"])  # refused before any step
+    # inside its own range, beyond the Nyquist frequency: the checks between fields
+    row = run_sample(SampleTask(4, {"controller_1.f_v": 612.0}, smoke, fmus, 0.25, T_STOP),
+                     blobs)
+    assert row["status"] == "failed" and math.isnan(row["wall_time"])
+    assert row["error"] == ("components.controller_1.parameters: parameter f_v = 612.0 Hz is "
+                            "outside its allowed range (0, 500) Hz (Nyquist of h)")
 
 
 # ------------------------------------------------------------------ command line
@@ -194,8 +231,10 @@ def test_cli_refuses_bad_vary_before_any_worker(fmu_dir, tmp_path, capsys, monke
 # ------------------------------------------------------------------ the engine
 
 
-VARY = ["plant.k_f0=*uniform(0.7,1.3)", "plant.seed=randint(0,1000)",
-        "controller_1.f_tau_lp,controller_2.f_tau_lp=list(3,900)"]  # 900 Hz > Nyquist: fails
+# k_f0 = 1e24 N.m/rad passes every parameter check (its range is (0, inf)) but is beyond the
+# sub-step cap's stability: the plant diverges at t = 0.175 s, a failed row found only by running
+VARY = ["plant.k_w0=*uniform(0.7,1.3)", "plant.seed=randint(0,1000)",
+        "plant.k_f0=list(2500,1e24)"]
 
 
 def _sweep(out, fmu_dir, samples=3, **kw):
@@ -217,8 +256,8 @@ def test_sweep_rows_failures_runs_and_plots(reference):
     assert [int(r["sample"]) for r in rows] == list(range(6))
     assert len({r["worker"] for r in rows}) == 2          # both workers took samples
     for r in rows:
-        if float(r["controller_1.f_tau_lp"]) == 900:
-            assert r["status"] == "failed" and "f_tau_lp = 900" in r["error"]
+        if float(r["plant.k_f0"]) == 1e24:
+            assert r["status"] == "failed" and "plant state diverged" in r["error"]
             assert r["e_max_1"] == ""
             continue
         assert r["status"] == "ok" and r["error"] == ""
@@ -233,7 +272,7 @@ def test_sweep_rows_failures_runs_and_plots(reference):
     assert rec["values"]["plant.seed"] == int(rows[0]["plant.seed"])
     run = _rows(out / "runs" / "000000.csv")
     assert len(run) == int(round(T_STOP / 1e-3)) + 1 and "controller_1.r" in run[0]
-    assert {p.name for p in out.glob("*.png")} >= {"distribution.png", "vs_plant.k_f0.png",
+    assert {p.name for p in out.glob("*.png")} >= {"distribution.png", "vs_plant.k_w0.png",
                                                    "vs_plant.seed.png"}
 
 

@@ -433,16 +433,11 @@ def _a(word: str) -> str:
     return f"{'an' if word[:1].lower() in 'aeiou' else 'a'} {word}"
 
 
-def _plant_values(values: dict[str, float]) -> None:
-    """The checks :meth:`PlantStepper.from_values` makes, without building a plant (which
-    loads the compiled right-hand side: seconds, and not needed to export an SSP)."""
-    from mrm_cosim.params import ALL_FIELDS, ParameterError, split
+def _sample_counts(values: dict[str, Any]) -> None:
+    """``n_sub`` and ``n_coarse``: integers the plants accept, up to ``ports.N_SUB_MAX``."""
+    from mrm_cosim.params import ParameterError
     from mrm_cosim.ports import N_SUB_MAX
 
-    for k, v in values.items():
-        if not math.isfinite(float(v)):
-            raise ParameterError(f"parameter {k} = {v!r} is not a finite number")
-    split({k: v for k, v in values.items() if k in ALL_FIELDS})
     for k, lo in (("n_sub", 1), ("n_coarse", 0)):
         v = values.get(k)
         if v is not None and not (float(v) == int(v) and lo <= int(v) <= N_SUB_MAX):
@@ -450,11 +445,64 @@ def _plant_values(values: dict[str, float]) -> None:
                                  f"integer) [{lo}, {N_SUB_MAX}]")
 
 
-def _parameter_checker(model_identifier: str):
+def _finite(values: dict[str, Any]) -> None:
+    from mrm_cosim.params import ParameterError
+
+    for k, v in values.items():
+        if not math.isfinite(float(v)):
+            raise ParameterError(f"parameter {k} = {v!r} is not a finite number")
+
+
+def _plant_values(values: dict[str, float]) -> None:
+    """The checks :meth:`PlantStepper.from_values` makes, without building a plant (which
+    loads the compiled right-hand side: seconds, and not needed to export an SSP)."""
+    from mrm_cosim.params import ALL_FIELDS, split
+
+    _finite(values)
+    split({k: v for k, v in values.items() if k in ALL_FIELDS})
+    _sample_counts(values)
+
+
+@lru_cache(maxsize=16)
+def _fmu_arm(path: str, mtime: float):
+    """The arm of an arm-file plant FMU (its ``resources/arm.toml``), or None (the 2-DOF
+    reference plant). Read from the archive: the scenario check unpacks nothing."""
+    import tomllib
+    import zipfile
+
+    from mrm_cosim.arm import arm_from_dict
+    from mrm_cosim.plant.arm_stepper import ARM_RESOURCE
+
+    with zipfile.ZipFile(path) as z:
+        name = f"resources/{ARM_RESOURCE}"
+        if name not in z.namelist():
+            return None
+        doc = tomllib.loads(z.read(name).decode("utf-8"))
+    return arm_from_dict(doc, f"{Path(path).name}:{name}")
+
+
+def _arm_plant_checker(arm: Any):
+    """The checks :meth:`ArmStepper.from_values` makes over ``arm``, without building it."""
+    from mrm_cosim.plant.arm_stepper import arm_with_values
+
+    def check(values: dict[str, Any]) -> None:
+        _finite(values)
+        arm_with_values(arm, values)
+        _sample_counts(values)
+
+    return check
+
+
+def _parameter_checker(info: FmuInfo):
     """The function that validates a project FMU's parameter values (as the FMU does when it
     leaves initialization mode), or None for other FMUs."""
+    model_identifier = info.model_identifier
     if model_identifier == "MRMPlant":
-        return _plant_values
+        try:
+            arm = _fmu_arm(str(info.path), info.path.stat().st_mtime)
+        except (OSError, ValueError, KeyError):
+            arm = None  # not readable as an arm-file plant: the FMU checks at start
+        return _plant_values if arm is None else _arm_plant_checker(arm)
     if model_identifier == "RarkfEstimator":
         from mrm_cosim.estimator.adapter import EstimatorStepper
 
@@ -470,6 +518,30 @@ def _parameter_checker(model_identifier: str):
     return None
 
 
+#: id(variables) -> (variables, start values): the entry holds the dict, so its id is not reused
+_START_VALUES: dict[int, tuple[dict, dict[str, Any]]] = {}
+
+
+def _start_values(info: FmuInfo) -> dict[str, Any]:
+    """The numeric start values of an FMU's parameters (cached per variables table: a sweep
+    checks every sample)."""
+    hit = _START_VALUES.get(id(info.variables))
+    if hit is not None and hit[0] is info.variables:
+        return hit[1]
+    full: dict[str, Any] = {}
+    for v in info.variables.values():
+        if v.causality == "parameter" and v.start is not None:
+            try:
+                x = float(v.start)
+            except (TypeError, ValueError):
+                continue
+            full[v.name] = int(x) if v.type == "Integer" and x.is_integer() else x
+    if len(_START_VALUES) > 256:
+        _START_VALUES.clear()
+    _START_VALUES[id(info.variables)] = (info.variables, full)
+    return full
+
+
 def check_parameter_ranges(name: str, info: FmuInfo, values: dict[str, Any]) -> list[str]:
     """Problems (at most one) with the parameter values of component ``name``.
 
@@ -481,7 +553,7 @@ def check_parameter_ranges(name: str, info: FmuInfo, values: dict[str, Any]) -> 
     """
     from mrm_cosim.params import ParameterError
 
-    check = _parameter_checker(info.model_identifier)
+    check = _parameter_checker(info)
     if check is None:
         return []
     given = {k: val for k, val in values.items()
@@ -489,15 +561,7 @@ def check_parameter_ranges(name: str, info: FmuInfo, values: dict[str, Any]) -> 
     if any(isinstance(val, bool) or not _number(val) or not math.isfinite(val)
            for val in given.values()):
         return []  # a string, a boolean or a NaN: reported by the loader, by name
-    full: dict[str, Any] = {}
-    for v in info.variables.values():
-        if v.causality == "parameter" and v.start is not None:
-            try:
-                x = float(v.start)
-            except (TypeError, ValueError):
-                continue
-            full[v.name] = int(x) if v.type == "Integer" and x.is_integer() else x
-    full.update(given)
+    full = {**_start_values(info), **given}
     try:
         check(full)
     except (ParameterError, ValueError, TypeError, OverflowError) as exc:
@@ -511,6 +575,31 @@ def check_parameter_ranges(name: str, info: FmuInfo, values: dict[str, Any]) -> 
                         "built by another version; rebuild it (mrm-cosim build)"]
         return [f"components.{name}.parameters: {msg}"]
     return []
+
+
+def check_component_values(name: str, info: FmuInfo, values: dict[str, Any], every: int,
+                           step: float) -> list[str]:
+    """The checks of a component's parameter values: its sample period against the steps it
+    takes (``every`` communication steps of ``step``) and :func:`check_parameter_ranges`. The
+    scenario check and a sweep's check of every planned sample (``mrm_cosim.sweep``) share it."""
+    problems: list[str] = []
+    for pn in ("h_s", "h"):  # the sample period of the project's FMUs
+        if not step > 0:
+            break
+        hs = info.variables.get(pn)
+        if hs is None or hs.causality != "parameter" or hs.type != "Real":
+            continue
+        try:
+            h_s = float(values.get(pn, hs.start))
+        except (TypeError, ValueError):
+            continue
+        h = every * step
+        n = h / h_s if h_s > 0 else 0.0
+        if h_s > 0 and (round(n) < 1 or abs(n - round(n)) > 1e-9 * max(1.0, n)):
+            problems.append(f"component {name} steps {h!r} s ({every} x {step!r} s), "
+                            f"not a whole multiple of its sample period {pn} = {h_s!r} s: "
+                            f"set its {pn} or its 'every'")
+    return problems + check_parameter_ranges(name, info, values)
 
 
 def _suggest(name: str, options) -> str:
@@ -661,23 +750,7 @@ def check_wiring(sc: Scenario, *, missing_ok: bool = False) -> dict[str, FmuInfo
                         and not beyond(name, v.name, 2)):
                     problems.append(f"input {name}.{v.name} is not connected (connect it or "
                                     f"give it a value under components.{name}.parameters)")
-        for pn in ("h_s", "h"):  # the sample period of the project's FMUs
-            if not sc.step > 0:
-                break
-            hs = info.variables.get(pn)
-            if hs is None or hs.causality != "parameter" or hs.type != "Real":
-                continue
-            try:
-                h_s = float(c.parameters.get(pn, hs.start))
-            except (TypeError, ValueError):
-                continue
-            h = c.every * sc.step
-            n = h / h_s if h_s > 0 else 0.0
-            if h_s > 0 and (round(n) < 1 or abs(n - round(n)) > 1e-9 * max(1.0, n)):
-                problems.append(f"component {name} steps {h!r} s ({c.every} x {sc.step!r} s), "
-                                f"not a whole multiple of its sample period {pn} = {h_s!r} s: "
-                                f"set its {pn} or its 'every'")
-        problems += check_parameter_ranges(name, info, c.parameters)
+        problems += check_component_values(name, info, c.parameters, c.every, sc.step)
     for inst, v in sc.record:
         x = var(inst, v, f"recorded variable {inst}.{v}")
         if x is not None and x.causality not in ("output", "input"):

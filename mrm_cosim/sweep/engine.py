@@ -136,6 +136,9 @@ def run_sample(task: SampleTask, blobs: dict[str, tuple[str, bytes]]) -> dict[st
             if msg:
                 bad.append(f"{inst}: {msg}")
             sc.components[inst].parameters[par] = v
+        if not bad:
+            # a drawn normal value can break a check between fields (docs/sweeps.md)
+            bad = sample_problems(sc, infos, task.values)
         if bad:
             row["error"] = "; ".join(bad)
             return row
@@ -164,6 +167,54 @@ def run_sample(task: SampleTask, blobs: dict[str, tuple[str, bytes]]) -> dict[st
 
 
 # ------------------------------------------------------------------ on the client
+
+
+def sample_problems(sc, infos: dict, values: dict[str, float]) -> list[str]:
+    """What the FMUs of the instances ``values`` touches would refuse when they leave
+    initialization mode, and what the scenario check would: every parameter check, between
+    fields too (a filter's cutoff against the Nyquist frequency of its sample period,
+    ``f_min < f_max``), and each sample period against the steps the component takes, on the
+    scenario's parameters with ``values`` (``instance.parameter -> value``) set."""
+    from mrm_cosim.cosim.scenario import check_component_values
+
+    per: dict[str, dict[str, float]] = {}
+    for col, v in values.items():
+        inst, par = col.split(".", 1)
+        per.setdefault(inst, {})[par] = v
+    out: list[str] = []
+    for inst, vals in per.items():
+        c = sc.components[inst]
+        out += check_component_values(inst, infos[inst], {**c.parameters, **vals}, c.every,
+                                      sc.step)
+    return out
+
+
+def planned_problems(sc, infos: dict, specs: list[VarySpec], values: list[dict[str, float]],
+                     limit: int = 5) -> list[str]:
+    """:func:`sample_problems` of every planned sample, so that a sweep the FMUs would refuse
+    is refused before anything runs. A ``normal`` specification's draws are unbounded and are
+    checked at their mean here (a draw beyond a check fails its own row when it runs). At most
+    ``limit`` samples are named, then how many more fail."""
+    means = {}
+    for s in specs:
+        if s.kind == "normal":
+            means.update(s.target_values(s.args[0]))
+    checked: dict[tuple, list[str]] = {}
+    out: list[str] = []
+    n_bad = 0
+    for i, sample in enumerate(values):
+        vals = {**sample, **means}
+        key = tuple(sorted(vals.items()))
+        if key not in checked:
+            checked[key] = sample_problems(sc, infos, vals)
+        if checked[key]:
+            n_bad += 1
+            if n_bad <= limit:
+                out += [f"sample {i}: {m}" for m in checked[key]]
+    if n_bad > limit:
+        out.append(f"... and {n_bad - limit} more of the {len(values)} samples fail these "
+                   "checks")
+    return out
 
 
 def _sha256(path: Path) -> str:
@@ -577,8 +628,12 @@ def prepare_sweep(scenario: str | Path, vary: list[str], *, out: str | Path,
         raise SpecError(problems)
     from mrm_cosim.cosim.scenario import check_wiring
 
-    loops = _metrics.find_loop(sc, check_wiring(sc))
+    infos = check_wiring(sc)
+    loops = _metrics.find_loop(sc, infos)
     values = plan(specs, samples, seed)
+    problems = planned_problems(sc, infos, specs, values)
+    if problems:
+        raise SpecError(problems)
     ident = {"format": FORMAT, "scenario": str(Path(scenario).resolve()),
              "scenario_sha256": _sha256(Path(scenario)),
              "vary": [s.text for s in specs], "seed": seed, "settle": settle,
