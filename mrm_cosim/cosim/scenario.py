@@ -496,11 +496,13 @@ def _arm_plant_checker(arm: Any):
 def _parameter_checker(info: FmuInfo):
     """The function that validates a project FMU's parameter values (as the FMU does when it
     leaves initialization mode), or None for other FMUs."""
+    import zipfile
+
     model_identifier = info.model_identifier
     if model_identifier == "MRMPlant":
         try:
             arm = _fmu_arm(str(info.path), info.path.stat().st_mtime)
-        except (OSError, ValueError, KeyError):
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile):
             arm = None  # not readable as an arm-file plant: the FMU checks at start
         return _plant_values if arm is None else _arm_plant_checker(arm)
     if model_identifier == "RarkfEstimator":
