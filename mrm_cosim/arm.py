@@ -363,7 +363,11 @@ def _numbers(table: dict[str, Any], known: tuple[str, ...], where: str,
         elif not isinstance(val, int | float):
             problems.append(f"{where} {key} = {val!r} is not a number")
         else:
-            out[key] = float(val)
+            try:
+                out[key] = float(val)
+            except OverflowError:  # a TOML integer beyond any float
+                problems.append(f"{where} {key} = {val} is too large")
+                continue
             if math.isnan(out[key]):
                 problems.append(f"{where} {key} = nan is not a number")
                 del out[key]

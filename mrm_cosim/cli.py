@@ -21,8 +21,8 @@ from typing import NoReturn
 
 import numpy as np
 
-#: largest --seed (the plant's noise seed is a float parameter, exact up to 2**53)
-SEED_MAX = 2**53
+#: largest --seed: the plant's noise seed is an FMI 2.0 Integer, an int32
+SEED_MAX = 2**31 - 1
 #: most samples `synth` writes: the longest --duration (3600 s) at the reference 1 ms
 SYNTH_MAX_SAMPLES = 3_600_001
 

@@ -156,8 +156,9 @@ class ArmParams:
                        lo_open=False)
     sigma_i: float = param(0.02, "A", "current noise standard deviation", **NONNEG)
     lsb_i: float = param(0.00244, "A", "current ADC step", **POS)
+    # an FMI 2.0 Integer is an int32: a larger seed wrapped (2**32 ran as seed 0)
     seed: float = param(0.0, "1", "seed of the sensor-noise generator", lo=0.0, lo_open=False,
-                        hi=2.0**53)
+                        hi=2.0**31 - 1, hi_open=False)
 
     def validate(self) -> ArmParams:
         """Raise :class:`ParameterError` naming the first field outside its range."""

@@ -61,6 +61,10 @@ PLANT_STATE_PARAMS: list[Port] = plant_state_params(2)
 #: the most RK4 sub-steps per sample ``n_sub`` and ``n_coarse`` may be set to (the plants, the
 #: scenario check and the sweep check take it from here)
 N_SUB_MAX = 10000
+#: the longest communication step of an FMU with a sample period, in sample periods: 100 s of
+#: model time at the default 1 ms (docs/fmu_errors.md); the scenario check and the sweep's plan
+#: check refuse longer steps before a run
+MAX_SAMPLES_PER_STEP = 100_000
 PLANT_INT_PARAMS: list[Port] = [
     Port("n_sub", "parameter", "1", "RK4 sub-steps per sample period h_s", "Integer", 10),
     Port("n_coarse", "parameter", "1",

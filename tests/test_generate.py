@@ -337,3 +337,28 @@ def test_an_arm_plants_parameters_are_checked_before_a_run_or_a_sweep(fmus3, tmp
     assert not (tmp_path / "sw").exists()
     assert len(prepare_sweep(scen, ["plant.k_f0_3=*list(0.9,1.1)"],
                              out=tmp_path / "sw").values) == 2
+
+
+@pytest.mark.parametrize("damage, why", [
+    (lambda t: t.replace(b"g = 9.81", b"g = 1" + b"0" * 400), "too large"),
+    (lambda t: b"\xff\xfe" + t, "codec can't decode"),
+    (lambda t: t + b"\n[[joint]\n", "Expected ']]'"),
+])
+def test_a_damaged_arm_file_in_a_plant_is_named_not_a_traceback(fmus3, tmp_path, damage, why):
+    # hostile9a: a tampered resources/arm.toml gave an OverflowError traceback (or fell back to
+    # the 2-DOF checks silently) while the scenario loaded
+    import zipfile
+
+    fdir = tmp_path / "fmus"
+    shutil.copytree(fmus3, fdir)
+    src = fmus3 / "MRMPlant.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(fdir / "MRMPlant.fmu", "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item)
+            zout.writestr(item, damage(data) if item.filename == "resources/arm.toml" else data)
+    scen = tmp_path / "s3.toml"
+    write_scenario(ARMS / "example_3joint.toml", scen, fmu_dir=fdir, stop_time=0.2)
+    with pytest.raises(ScenarioError, match=r"components.plant.parameters: MRMPlant.fmu: its "
+                                            r"resources/arm.toml cannot be read \(.*"
+                                            + __import__("re").escape(why)):
+        load_scenario(scen)

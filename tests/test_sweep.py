@@ -17,7 +17,7 @@ from mrm_cosim.cli import main
 from mrm_cosim.cosim import Results, load_scenario
 from mrm_cosim.sweep import TIMING_COLUMNS, SpecError, SweepError, parse_specs, plan, prepare_sweep
 from mrm_cosim.sweep import metrics as M
-from mrm_cosim.sweep.engine import SampleTask, run_sample
+from mrm_cosim.sweep.engine import PlanError, SampleTask, run_sample
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "scenarios" / "smoke.toml"
@@ -83,6 +83,15 @@ def test_relative_spec_checks_the_scaled_range(smoke):
         parse_specs(["plant.k_f0=*uniform(-1,1.3)"], smoke)
     with pytest.raises(SpecError, match="varied by both"):
         parse_specs(["plant.k_f0=list(2000)", "plant.k_f0,plant.c_f=list(1)"], smoke)
+
+
+def test_the_noise_seed_is_an_fmi_integer(smoke):
+    # hostile9a: the seed's range was [0, 2**53) but an FMI 2.0 Integer is an int32: 2**32
+    # ran as seed 0, 3e9 failed at initialization
+    with pytest.raises(SpecError, match=r"seed value 4.29497e\+09 is outside its allowed "
+                                        r"range \[0, 2.14748e\+09\]"):
+        parse_specs(["plant.seed=list(4294967296)"], smoke)
+    assert parse_specs([f"plant.seed=list({2**31 - 1})"], smoke)
 
 
 def test_sub_step_counts_are_checked_against_the_plants_cap(smoke):
@@ -160,7 +169,8 @@ def test_planned_values_get_every_check_the_fmus_make(smoke, fmu_dir, tmp_path):
     # field's own range, the pair is not; the FMU refused it at start, in a failed row, exit 0
     out = tmp_path / "sw"
     kw = dict(out=out, stop_time=T_STOP, fmu_dir=fmu_dir)
-    with pytest.raises(SpecError, match=r"^1 bad --vary specification: \(1\) sample 1: "
+    with pytest.raises(PlanError, match=r"^1 of the 2 planned samples would be refused by "
+                                        r"their FMUs: \(1\) sample 1: "
                                         r"components.controller_1.parameters: parameter "
                                         r"f_tau_lp = 900.0 Hz is outside its allowed range "
                                         r"\(0, 500\) Hz \(Nyquist of h\)$"):
@@ -172,18 +182,41 @@ def test_planned_values_get_every_check_the_fmus_make(smoke, fmu_dir, tmp_path):
                                         r"\(1 x 0.001 s\), not a whole multiple of its sample "
                                         r"period h = 0.0007 s"):
         prepare_sweep(SMOKE, ["controller_2.h=list(0.0007)"], **kw)
+    with pytest.raises(SpecError, match=r"sample 0: component controller_1 steps 0.001 s "
+                                        r"\(1 x 0.001 s\), 1e\+06 periods of its h = 1e-09 s; "
+                                        r"at most 100000 are allowed in one step"):
+        prepare_sweep(SMOKE, ["controller_1.h=list(1e-9)"], **kw)
     # random draws: every sample is checked; five are named, then how many more fail
-    with pytest.raises(SpecError) as ei:
+    with pytest.raises(PlanError) as ei:
         prepare_sweep(SMOKE, ["controller_1.f_v=uniform(100,600)"], samples=40, seed=0, **kw)
     p = ei.value.problems
     n_bad = sum(v["controller_1.f_v"] >= 500 for v in plan(
         parse_specs(["controller_1.f_v=uniform(100,600)"], smoke), 40, 0))
     assert n_bad > 5 and len(p) == 6 and all("(Nyquist of h)" in m for m in p[:5])
-    assert p[5] == f"... and {n_bad - 5} more of the 40 samples fail these checks"
+    assert p[5] == f"... and {n_bad - 5} more samples fail"
+    assert str(ei.value).startswith(f"{n_bad} of the 40 planned samples would be refused")
     assert not out.exists()
     # a normal draw is unbounded: checked at its mean, a draw beyond fails its own row
     assert len(prepare_sweep(SMOKE, ["controller_1.f_v=normal(400,200)"], samples=3,
                              **kw).values) == 3
+    with pytest.raises(PlanError, match=r"sample 0 \(normal draws at their mean\): .*f_v = "
+                                        r"600.0 Hz is outside"):
+        prepare_sweep(SMOKE, ["controller_1.f_v=normal(600,10)"], samples=3, **kw)
+    # a sample period drawn from a normal divides the step with probability 0
+    with pytest.raises(SpecError, match=r"controller_1.h is a sample period, which must divide "
+                                        r"the communication step; vary it with list or grid"):
+        prepare_sweep(SMOKE, ["controller_1.h=normal(0.001,1e-7)"], samples=3, **kw)
+    # hostile9a: a range wider than the largest float drew inf and nan (or overflowed numpy)
+    for kind in ("uniform(-1.7e308,1.7e308)", "grid(-1.7e308,1.7e308,3)"):
+        with pytest.raises(SpecError, match=r"is wider than the largest float"):
+            prepare_sweep(SMOKE, [f"trajectory.phase_1_1={kind}"], samples=2, **kw)
+    assert not out.exists()
+    # the cheap checks of --out come first
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "x").write_text("mine")
+    with pytest.raises(SweepError, match="is not a sweep folder"):
+        prepare_sweep(SMOKE, ["controller_1.f_v=list(900)"], out=busy, fmu_dir=fmu_dir)
 
 
 def test_a_drawn_value_outside_its_range_is_a_failed_row(smoke):

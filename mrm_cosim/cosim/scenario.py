@@ -464,21 +464,28 @@ def _plant_values(values: dict[str, float]) -> None:
 
 
 @lru_cache(maxsize=16)
-def _fmu_arm(path: str, mtime: float):
-    """The arm of an arm-file plant FMU (its ``resources/arm.toml``), or None (the 2-DOF
-    reference plant). Read from the archive: the scenario check unpacks nothing."""
+def _fmu_arm(path: str, mtime: float, size: int) -> tuple[Any, str | None]:
+    """``(arm, None)`` for an arm-file plant FMU (its ``resources/arm.toml``), ``(None, None)``
+    for the 2-DOF reference plant, ``(None, problem)`` when the arm file in it cannot be read
+    (the FMU would fail to instantiate). Read from the archive: the check unpacks nothing;
+    cached per path, modification time and size."""
     import tomllib
     import zipfile
 
     from mrm_cosim.arm import arm_from_dict
     from mrm_cosim.plant.arm_stepper import ARM_RESOURCE
 
-    with zipfile.ZipFile(path) as z:
-        name = f"resources/{ARM_RESOURCE}"
-        if name not in z.namelist():
-            return None
-        doc = tomllib.loads(z.read(name).decode("utf-8"))
-    return arm_from_dict(doc, f"{Path(path).name}:{name}")
+    name = f"resources/{ARM_RESOURCE}"
+    try:
+        with zipfile.ZipFile(path) as z:
+            if name not in z.namelist():
+                return None, None
+            doc = tomllib.loads(z.read(name).decode("utf-8"))
+        return arm_from_dict(doc, f"{Path(path).name}:{name}"), None
+    except Exception as exc:  # noqa: BLE001 - any damage to the archive: one line, no traceback
+        why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        return None, (f"{Path(path).name}: its {name} cannot be read ({why}): rebuild it "
+                      "(mrm-cosim build --arm ARM.toml)")
 
 
 def _arm_plant_checker(arm: Any):
@@ -496,14 +503,21 @@ def _arm_plant_checker(arm: Any):
 def _parameter_checker(info: FmuInfo):
     """The function that validates a project FMU's parameter values (as the FMU does when it
     leaves initialization mode), or None for other FMUs."""
-    import zipfile
+    from mrm_cosim.params import ParameterError
 
     model_identifier = info.model_identifier
     if model_identifier == "MRMPlant":
         try:
-            arm = _fmu_arm(str(info.path), info.path.stat().st_mtime)
-        except (OSError, ValueError, KeyError, zipfile.BadZipFile):
-            arm = None  # not readable as an arm-file plant: the FMU checks at start
+            st = info.path.stat()
+        except OSError:
+            return _plant_values  # gone since it was read: reported where it is opened
+        arm, problem = _fmu_arm(str(info.path), st.st_mtime, st.st_size)
+        if problem is not None:
+
+            def unreadable(values: dict[str, Any]) -> None:
+                raise ParameterError(problem)
+
+            return unreadable
         return _plant_values if arm is None else _arm_plant_checker(arm)
     if model_identifier == "RarkfEstimator":
         from mrm_cosim.estimator.adapter import EstimatorStepper
@@ -579,13 +593,22 @@ def check_parameter_ranges(name: str, info: FmuInfo, values: dict[str, Any]) -> 
     return []
 
 
+#: the sample-period parameters of the project's FMUs: each must divide the component's step
+SAMPLE_PERIODS = ("h_s", "h")
+
+
 def check_component_values(name: str, info: FmuInfo, values: dict[str, Any], every: int,
                            step: float) -> list[str]:
     """The checks of a component's parameter values: its sample period against the steps it
     takes (``every`` communication steps of ``step``) and :func:`check_parameter_ranges`. The
     scenario check and a sweep's check of every planned sample (``mrm_cosim.sweep``) share it."""
+    from mrm_cosim.fmi.build import FMU_SCRIPTS
+    from mrm_cosim.ports import MAX_SAMPLES_PER_STEP
+
     problems: list[str] = []
-    for pn in ("h_s", "h"):  # the sample period of the project's FMUs
+    # the sample period of the project's FMUs (another FMU's h may be a height)
+    project = info.model_identifier in FMU_SCRIPTS.values()
+    for pn in SAMPLE_PERIODS if project else ():
         if not step > 0:
             break
         hs = info.variables.get(pn)
@@ -601,6 +624,10 @@ def check_component_values(name: str, info: FmuInfo, values: dict[str, Any], eve
             problems.append(f"component {name} steps {h!r} s ({every} x {step!r} s), "
                             f"not a whole multiple of its sample period {pn} = {h_s!r} s: "
                             f"set its {pn} or its 'every'")
+        elif h_s > 0 and n > MAX_SAMPLES_PER_STEP:
+            problems.append(f"component {name} steps {h!r} s ({every} x {step!r} s), "
+                            f"{n:.6g} periods of its {pn} = {h_s!r} s; at most "
+                            f"{MAX_SAMPLES_PER_STEP} are allowed in one step")
     return problems + check_parameter_ranges(name, info, values)
 
 

@@ -39,7 +39,7 @@ from typing import Any
 from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
 
-from mrm_cosim.ports import Port
+from mrm_cosim.ports import MAX_SAMPLES_PER_STEP, Port
 
 
 def declare(slave: Fmi2Slave, ports: Iterable[Port],
@@ -250,9 +250,6 @@ def attach_buffer(slave: Fmi2Slave, io: Mapping[int, tuple[bool, Callable[[Any],
     return buf
 
 
-#: the longest communication step of an FMU with a sample period, in sample periods: 100 s of
-#: model time at the default 1 ms (docs/fmu_errors.md)
-MAX_SAMPLES_PER_STEP = 100_000
 #: a step must start at the end of the last one to this relative tolerance (of max(1 s, |t|));
 #: ``TIME_TOLERANCE`` in ``shim.c.in``
 TIME_TOLERANCE = 1e-9

@@ -55,6 +55,17 @@ class SweepError(ValueError):
     """A sweep that cannot start (one line, the command line's exit status 2)."""
 
 
+class PlanError(SpecError):
+    """Planned samples that their FMUs or the scenario check would refuse
+    (:func:`check_plan`); ``problems`` lists the first of them."""
+
+    def __init__(self, n_bad: int, n_samples: int, problems: list[str]) -> None:
+        super().__init__(problems)
+        body = "; ".join(f"({i}) {p}" for i, p in enumerate(problems, 1))
+        self.args = (f"{n_bad} of the {n_samples} planned samples would be refused by their "
+                     f"FMUs: {body}",)
+
+
 # ------------------------------------------------------------------ on the worker
 
 _FMU_CACHE: dict[str, Path] = {}
@@ -177,6 +188,10 @@ def sample_problems(sc, infos: dict, values: dict[str, float]) -> list[str]:
     scenario's parameters with ``values`` (``instance.parameter -> value``) set."""
     from mrm_cosim.cosim.scenario import check_component_values
 
+    bad = [f"{col} = {v!r} is not a finite number" for col, v in values.items()
+           if not math.isfinite(v)]
+    if bad:
+        return bad
     per: dict[str, dict[str, float]] = {}
     for col, v in values.items():
         inst, par = col.split(".", 1)
@@ -189,12 +204,18 @@ def sample_problems(sc, infos: dict, values: dict[str, float]) -> list[str]:
     return out
 
 
-def planned_problems(sc, infos: dict, specs: list[VarySpec], values: list[dict[str, float]],
-                     limit: int = 5) -> list[str]:
+def check_plan(sc, infos: dict, specs: list[VarySpec], values: list[dict[str, float]],
+               limit: int = 5) -> None:
     """:func:`sample_problems` of every planned sample, so that a sweep the FMUs would refuse
     is refused before anything runs. A ``normal`` specification's draws are unbounded and are
     checked at their mean here (a draw beyond a check fails its own row when it runs). At most
-    ``limit`` samples are named, then how many more fail."""
+    ``limit`` samples are named, then how many more fail.
+
+    Raises
+    ------
+    PlanError
+        If any sample fails.
+    """
     means = {}
     for s in specs:
         if s.kind == "normal":
@@ -210,11 +231,12 @@ def planned_problems(sc, infos: dict, specs: list[VarySpec], values: list[dict[s
         if checked[key]:
             n_bad += 1
             if n_bad <= limit:
-                out += [f"sample {i}: {m}" for m in checked[key]]
+                at = " (normal draws at their mean)" if means else ""
+                out += [f"sample {i}{at}: {m}" for m in checked[key]]
     if n_bad > limit:
-        out.append(f"... and {n_bad - limit} more of the {len(values)} samples fail these "
-                   "checks")
-    return out
+        out.append(f"... and {n_bad - limit} more samples fail")
+    if n_bad:
+        raise PlanError(n_bad, len(values), out)
 
 
 def _sha256(path: Path) -> str:
@@ -631,9 +653,6 @@ def prepare_sweep(scenario: str | Path, vary: list[str], *, out: str | Path,
     infos = check_wiring(sc)
     loops = _metrics.find_loop(sc, infos)
     values = plan(specs, samples, seed)
-    problems = planned_problems(sc, infos, specs, values)
-    if problems:
-        raise SpecError(problems)
     ident = {"format": FORMAT, "scenario": str(Path(scenario).resolve()),
              "scenario_sha256": _sha256(Path(scenario)),
              "vary": [s.text for s in specs], "seed": seed, "settle": settle,
@@ -655,6 +674,7 @@ def prepare_sweep(scenario: str | Path, vary: list[str], *, out: str | Path,
     elif out.exists() and any(out.iterdir()):
         raise SweepError(f"{out} exists and is not a sweep folder (no sweep.json); choose "
                          "another --out")
+    check_plan(sc, infos, specs, values)  # after the cheap --out checks: ~1 ms per sample
     manifest = {**ident, "fingerprint": fp, "samples": samples,
                 "n_samples": len(values), "combinations": n_combinations(specs)}
     return Sweep(sc, specs, values, out, seed, settle, fp, manifest, loops,

@@ -179,6 +179,13 @@ def _inside(v: float, rng) -> bool:
     return (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
 
 
+def is_sample_period(info, name: str) -> bool:
+    from mrm_cosim.cosim.scenario import SAMPLE_PERIODS
+    from mrm_cosim.fmi.build import FMU_SCRIPTS
+
+    return name in SAMPLE_PERIODS and info.model_identifier in FMU_SCRIPTS.values()
+
+
 def parse_spec(text: str, scenario, infos: dict, problems: list[str]) -> VarySpec | None:
     """Parse and check one specification against a loaded scenario; problems are appended to
     ``problems`` (all of them, not just the first). ``infos``: FMU info per instance
@@ -207,6 +214,9 @@ def parse_spec(text: str, scenario, infos: dict, problems: list[str]) -> VarySpe
         return None
     elif kind in ("uniform", "lhs", "randint", "grid") and not args[0] < args[1]:
         problems.append(f"{text!r}: empty range, {args[0]:g} is not below {args[1]:g}")
+    elif kind in ("uniform", "lhs", "randint", "grid") and not math.isfinite(args[1] - args[0]):
+        problems.append(f"{text!r}: the range from {args[0]:g} to {args[1]:g} is wider than "
+                        "the largest float")
     elif kind == "normal" and not args[1] > 0:
         problems.append(f"{text!r}: sigma = {args[1]:g} must be > 0")
     if kind == "grid" and (not float(args[2]).is_integer() or args[2] < 2):
@@ -243,6 +253,11 @@ def parse_spec(text: str, scenario, infos: dict, problems: list[str]) -> VarySpe
             continue
         if (inst, par) in targets:
             problems.append(f"{text!r}: target {t} given twice")
+            continue
+        if kind == "normal" and is_sample_period(info, par):
+            # a drawn period divides the communication step with probability 0
+            problems.append(f"{text!r}: {inst}.{par} is a sample period, which must divide the "
+                            "communication step; vary it with list or grid")
             continue
         targets.append((inst, par))
         types.append(var.type)
