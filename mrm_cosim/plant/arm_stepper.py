@@ -124,7 +124,7 @@ def offsets(n: int) -> tuple[int, int, int, int, int]:
 
 def ws_cols(n: int) -> int:
     """Columns of :func:`mrm_cosim.plant.chain.work_space`."""
-    return n * n + 6 * n
+    return chain.ws_cols(n)
 
 
 @nb.njit(cache=True)

@@ -41,7 +41,7 @@ import numpy as np
 
 from mrm_cosim.arm import EFFECT_STEMS, JOINT_FIELDS, LINK_FIELDS, Arm
 from mrm_cosim.plant._jit import FAST, HOT
-from mrm_cosim.plant.compliance import phi_inv_d
+from mrm_cosim.plant.compliance import compliance_consts, phi_inv_d, phi_inv_k
 from mrm_cosim.plant.dynamics import (
     LAMBDA_DT_CROSS,
     LAMBDA_DT_STICK,
@@ -89,19 +89,32 @@ C_m, C_l, C_lc, C_I, C_m_a = _F["m"], _F["l"], _F["lc"], _F["I"], _F["m_a"]
 @nb.njit(cache=True)
 def derived_offset(n: int) -> int:
     """Where the derived constants start in :func:`pack`'s vector: ``W`` (N x N, row major),
-    ``G`` (N), the smallest link inertia of each joint (N)."""
+    ``G`` (N), the smallest link inertia of each joint (N), then :data:`N_KC` compliance
+    constants per joint (:func:`compliance_offset`)."""
     return HEAD + n * STRIDE
+
+
+#: constants of each joint's compliance inversion
+#: (:func:`~mrm_cosim.plant.compliance.compliance_consts`)
+N_KC = 9
+
+
+@nb.njit(cache=True)
+def compliance_offset(n: int) -> int:
+    """Where joint 0's :data:`N_KC` compliance constants start in :func:`pack`'s vector."""
+    return derived_offset(n) + n * n + 2 * n
 
 
 @nb.njit(cache=True)
 def n_params(n: int) -> int:
-    return derived_offset(n) + n * n + 2 * n
+    return compliance_offset(n) + N_KC * n
 
 
 def pack(arm: Arm) -> np.ndarray:
     """Flat float64 vector of an (already validated) arm for the compiled kernels: header,
     one block of :data:`CHAIN_FIELDS` per joint, then the configuration-independent constants
-    of the Lagrangian (``W``, ``G``, see the module doc) and of the stiffness floor."""
+    of the Lagrangian (``W``, ``G``, see the module doc), of the stiffness floor and of each
+    joint's compliance inversion (:func:`compliance_offset`)."""
     n = arm.n
     p = np.zeros(n_params(n))
     p[P_N], p[P_G], p[P_H_S], p[P_M_P], p[P_SEED] = n, arm.g, arm.h_s, arm.m_p, arm.seed
@@ -114,6 +127,12 @@ def pack(arm: Arm) -> np.ndarray:
     p[d:d + n * n] = w.ravel()
     p[d + n * n:d + n * n + n] = g
     p[d + n * n + n:d + n * n + 2 * n] = mmin
+    kc = compliance_offset(n)
+    for j in range(n):
+        o = HEAD + j * STRIDE
+        p[kc + N_KC * j:kc + N_KC * (j + 1)] = compliance_consts(
+            p[o + C_gamma], p[o + C_k_f0], p[o + C_c_f], p[o + C_k_w0], p[o + C_c_w],
+            p[o + C_stiff_scale], p[o + C_stiff_c3])
     return p
 
 
@@ -168,6 +187,54 @@ def kinematic_error(theta: float, p: np.ndarray, o: int) -> tuple[float, float]:
     return e, de
 
 
+#: :func:`rhs`'s modes: compute every sine and cosine (for callers outside the integrator);
+#: also keep those of the link angles and of the kinematic error in the scratch's stage cache
+#: (the first stage of an RK4 sub-step); or take them from that cache by angle addition
+#: (the sub-step's later stages, see :func:`sincos_near`)
+EXACT, FRESH, NEAR = 0, 1, 2
+#: the largest angle step (rad) that :func:`rhs`'s ``NEAR`` mode takes by angle addition;
+#: beyond it (the kinematic error of a motor faster than 750 rad/s at 3 sub-steps per sample)
+#: it calls sincos
+NEAR_MAX = 0.5
+
+
+@nb.njit(**HOT, inline="always")
+def sincos_near(d: float) -> tuple[float, float]:
+    """``sin(d)``, ``cos(d)`` for ``|d| <= NEAR_MAX`` by their Taylor series (to ``d^13`` and
+    ``d^14``; the first term left out is below 2.3e-17 at 0.5, a fifth of an ulp of the
+    result). With the angle-addition theorem this gives the sines and cosines of an RK4
+    stage's angles from those of the sub-step's first stage: one ``sincos`` call costs about
+    as much as a sixth of a joint's share of the right-hand side (docs/integrator.md)."""
+    d2 = d * d
+    sn = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0 * (1.0 - d2 / 72.0 * (
+        1.0 - d2 / 110.0 * (1.0 - d2 / 156.0))))))
+    cs = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0 * (
+        1.0 - d2 / 90.0 * (1.0 - d2 / 132.0 * (1.0 - d2 / 182.0))))))
+    return sn, cs
+
+
+@nb.njit(**HOT, inline="always")
+def sincos_cached(a: float, sc: np.ndarray, i: int, mode: int) -> tuple[float, float]:
+    """``sin(a)``, ``cos(a)``; ``sc[i], sc[i + 1], sc[i + 2]`` hold a nearby angle's sine,
+    cosine and the angle itself, written in mode ``FRESH``, read in mode ``NEAR`` (angle
+    addition with :func:`sincos_near` of the difference, which is exact when the two angles
+    are within a factor 2 of each other (Sterbenz) and otherwise
+    rounded to at most half an ulp of ``NEAR_MAX``: a few ulp on the result)."""
+    if mode == NEAR:
+        d = a - sc[i + 2]
+        if abs(d) <= NEAR_MAX:
+            sd, cd = sincos_near(d)
+            s0, c0 = sc[i], sc[i + 1]
+            return s0 * cd + c0 * sd, c0 * cd - s0 * sd
+    sa = math.sin(a)
+    ca = math.cos(a)
+    if mode == FRESH:
+        sc[i] = sa
+        sc[i + 1] = ca
+        sc[i + 2] = a
+    return sa, ca
+
+
 @nb.njit(**HOT)
 def transmission(x: np.ndarray, p: np.ndarray, j: int, guess: float = 0.0
                  ) -> tuple[float, float, float, float]:
@@ -185,16 +252,31 @@ def transmission(x: np.ndarray, p: np.ndarray, j: int, guess: float = 0.0
     return tau * slope + x[4 * n + j], d, de, tau
 
 
-@nb.njit(**HOT)
-def _transmission_warm(x: np.ndarray, p: np.ndarray, n: int, j: int, hint: np.ndarray
-                       ) -> tuple[float, float]:
+@nb.njit(**HOT, inline="always")
+def _transmission_warm(x: np.ndarray, p: np.ndarray, n: int, j: int, hint: np.ndarray,
+                       sc: np.ndarray, mode: int) -> tuple[float, float]:
     """:func:`transmission` from the warm start ``hint`` (4 N floats: elastic torques,
     torsions, compliances and their derivatives, as ``dynamics.transmission_warm``), which it
-    updates; returns ``tau_f`` and ``e_ke'``."""
+    updates; returns ``tau_f`` and ``e_ke'``. ``sc``, ``mode``: :func:`rhs`'s (the module's
+    kinematic-error harmonic through the stage cache)."""
     o = HEAD + j * STRIDE
     gamma = p[o + C_gamma]
     th = x[n + j]
-    e, de = kinematic_error(th, p, o)
+    if mode == EXACT:
+        e, de = kinematic_error(th, p, o)
+    else:
+        # kinematic_error, its module harmonic's sine and cosine from the stage cache
+        a = p[o + C_A_ke]
+        sn, cs = sincos_cached(2.0 * th + p[o + C_phi_ke], sc, cache_offset(n) + 3 * (n + j),
+                               mode)
+        e = a * sn
+        de = 2.0 * a * cs
+        a2 = p[o + C_ke_A]
+        if a2 != 0.0:
+            kn = p[o + C_ke_n]
+            arg2 = kn * th + p[o + C_ke_phi]
+            e += a2 * math.sin(arg2)
+            de += a2 * kn * math.cos(arg2)
     d = th / gamma + e - x[j]
     dz, slope = dead_zone(d, p[o + C_backlash], p[o + C_backlash_eps])
     guess = hint[j]
@@ -203,8 +285,11 @@ def _transmission_warm(x: np.ndarray, p: np.ndarray, n: int, j: int, hint: np.nd
         # second-order inverse Taylor step from the last solution (dynamics.transmission_warm)
         u = (dz - hint[n + j]) / c
         guess += u - 0.5 * hint[3 * n + j] * u * u / c
-    tau, dphi, d2phi = phi_inv_d(dz, gamma, p[o + C_k_f0], p[o + C_c_f], p[o + C_k_w0],
-                                 p[o + C_c_w], p[o + C_stiff_scale], p[o + C_stiff_c3], guess)
+    kc = compliance_offset(n) + N_KC * j
+    k = (p[kc], p[kc + 1], p[kc + 2], p[kc + 3], p[kc + 4], p[kc + 5], p[kc + 6], p[kc + 7],
+         p[kc + 8])
+    tau, dphi, d2phi = phi_inv_k(dz, gamma, p[o + C_k_f0], p[o + C_c_f], p[o + C_k_w0],
+                                 p[o + C_c_w], p[o + C_stiff_scale], guess, k)
     hint[j] = tau
     hint[n + j] = dz
     hint[2 * n + j] = dphi
@@ -213,10 +298,12 @@ def _transmission_warm(x: np.ndarray, p: np.ndarray, n: int, j: int, hint: np.nd
 
 
 @nb.njit(**HOT)
-def link_dynamics(x: np.ndarray, p: np.ndarray, n: int, sc: np.ndarray) -> None:
+def link_dynamics(x: np.ndarray, p: np.ndarray, n: int, sc: np.ndarray, mode: int = EXACT
+                  ) -> None:
     """The link terms at state ``x``: ``M(q)`` into ``sc[0:N*N]`` (row major) and the bias
     ``L' h`` (Coriolis, centrifugal and gravity terms of the q rows) into ``sc[N*N:N*N+N]``.
-    Uses ``sc[N*N+N : N*N+4N]`` as scratch. See the module doc."""
+    Uses ``sc[N*N+N : N*N+4N]`` as scratch, and with ``mode`` (:func:`rhs`'s) other than
+    ``EXACT`` the link angles' part of the stage cache. See the module doc."""
     d = HEAD + n * STRIDE
     nn = n * n
     bias = nn
@@ -226,11 +313,11 @@ def link_dynamics(x: np.ndarray, p: np.ndarray, n: int, sc: np.ndarray) -> None:
     g = p[P_G]
     ph = 0.0
     phd = 0.0
+    cache = cache_offset(n)
     for a in range(n):
         ph += x[a]
         phd += x[2 * n + a]
-        sc[sp + a] = math.sin(ph)
-        sc[cp + a] = math.cos(ph)
+        sc[sp + a], sc[cp + a] = sincos_cached(ph, sc, cache + 3 * a, mode)
         sc[pd + a] = phd
     for a in range(n):
         sa, ca = sc[sp + a], sc[cp + a]
@@ -256,10 +343,15 @@ def link_dynamics(x: np.ndarray, p: np.ndarray, n: int, sc: np.ndarray) -> None:
 
 @nb.njit(**HOT)
 def rhs(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, dx: np.ndarray,
-        hint: np.ndarray, sc: np.ndarray) -> None:
+        hint: np.ndarray, sc: np.ndarray, mode: int = EXACT) -> None:
     """Write ``dx/dt`` into ``dx`` for the motor torques ``tau_m`` (Nm, motor shaft, after
     saturation and torque-constant scaling); ``hint`` is the compliance warm start (4 N
-    floats, updated), ``sc`` scratch of at least ``N*N + 6N`` floats. See the module doc."""
+    floats, updated), ``sc`` scratch of at least ``N*N + 6N`` floats (``EXACT`` mode) or
+    :func:`ws_cols` (the others: the stage cache follows). ``mode``: ``EXACT``, ``FRESH`` (as
+    ``EXACT``, and keep the sines and cosines of the link angles and of each module's
+    kinematic-error harmonic in the cache) or ``NEAR`` (take them from the cache by angle
+    addition, :func:`sincos_cached`: the same maths, to a few ulp, at a fraction of the cost;
+    the integrator's later RK4 stages). See the module doc."""
     n = int(p[P_N])
     nn = n * n
     bias = nn
@@ -268,7 +360,7 @@ def rhs(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, dx: np.ndarra
     for j in range(n):
         o = HEAD + j * STRIDE
         gamma = p[o + C_gamma]
-        tau_f, de = _transmission_warm(x, p, n, j, hint)
+        tau_f, de = _transmission_warm(x, p, n, j, hint, sc, mode)
         thd = x[3 * n + j]
         w = thd / gamma
         fr = friction_total(w, x[j], t, p, o, o + C_EFFECTS, 1)
@@ -278,34 +370,35 @@ def rhs(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, dx: np.ndarra
         # hysteresis state: driven by the torsion rate v = theta_dot (1/gamma + e') - q_dot
         v = thd * (1.0 / gamma + de) - x[2 * n + j]
         dx[4 * n + j] = dahl_rate(x[4 * n + j], v, p[o + C_hyst_tau], p[o + C_hyst_k])
-    link_dynamics(x, p, n, sc)
+    link_dynamics(x, p, n, sc, mode)
     # q rows: tau_f,j - (L' h)_j - sum_{i>j} F_theta,i (the rotors beyond joint j ride on it)
     beyond = 0.0
     for j in range(n - 1, -1, -1):
         sc[qdd + j] -= sc[bias + j] + beyond
         beyond += sc[fmv + j]
-    # Cholesky M = L L' in place (lower triangle), then the two triangular solves
+    # Cholesky M = L L' in place (lower triangle, its diagonal stored as 1 / L_jj: one
+    # division per column instead of one per element and solve row), then the two solves
     for j in range(n):
         s = sc[j * n + j]
         for k in range(j):
             s -= sc[j * n + k] * sc[j * n + k]
-        ljj = math.sqrt(s)
-        sc[j * n + j] = ljj
+        r = 1.0 / math.sqrt(s)
+        sc[j * n + j] = r
         for i in range(j + 1, n):
             s = sc[i * n + j]
             for k in range(j):
                 s -= sc[i * n + k] * sc[j * n + k]
-            sc[i * n + j] = s / ljj
+            sc[i * n + j] = s * r
     for i in range(n):
         s = sc[qdd + i]
         for k in range(i):
             s -= sc[i * n + k] * sc[qdd + k]
-        sc[qdd + i] = s / sc[i * n + i]
+        sc[qdd + i] = s * sc[i * n + i]
     for i in range(n - 1, -1, -1):
         s = sc[qdd + i]
         for k in range(i + 1, n):
             s -= sc[k * n + i] * sc[qdd + k]
-        sc[qdd + i] = s / sc[i * n + i]
+        sc[qdd + i] = s * sc[i * n + i]
     below = 0.0
     for j in range(n):
         o = HEAD + j * STRIDE
@@ -323,9 +416,17 @@ WS_ROWS = 8
 
 
 @nb.njit(cache=True)
-def ws_cols(n: int) -> int:
-    """Columns of :func:`work_space` (what :func:`rhs` needs as scratch)."""
+def cache_offset(n: int) -> int:
+    """Where :func:`rhs`'s stage cache starts in its scratch: sine, cosine and angle of each
+    link angle (N triples), then of each module's kinematic-error harmonic (N triples)."""
     return n * n + 6 * n
+
+
+@nb.njit(cache=True)
+def ws_cols(n: int) -> int:
+    """Columns of :func:`work_space` (what :func:`rhs` needs as scratch, its stage cache
+    included)."""
+    return cache_offset(n) + 6 * n
 
 
 def work_space(n: int) -> np.ndarray:
@@ -337,7 +438,8 @@ def work_space(n: int) -> np.ndarray:
 @nb.njit(**HOT)
 def _rk4_loop(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float, n_sub: int,
               hint: np.ndarray, ws: np.ndarray) -> None:
-    """``n_sub`` RK4 sub-steps over ``h``; ``ws[0]`` holds ``f(t, x)`` on entry (reused)."""
+    """``n_sub`` RK4 sub-steps over ``h``; ``ws[0]`` holds ``f(t, x)`` on entry (reused),
+    computed in :func:`rhs`'s ``FRESH`` mode (its stage cache in ``ws[5]``)."""
     ns = 5 * int(p[P_N])
     dt = h / n_sub
     k1 = ws[0]
@@ -349,16 +451,18 @@ def _rk4_loop(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: floa
     for s in range(n_sub):
         ts = t + s * dt
         if s > 0:
-            rhs(ts, x, tau_m, p, k1, hint, sc)
+            rhs(ts, x, tau_m, p, k1, hint, sc, FRESH)
+        # the later stages are within a sub-step of the first: their sines and cosines by
+        # angle addition from the first's (rhs's NEAR mode)
         for i in range(ns):
             xt[i] = x[i] + 0.5 * dt * k1[i]
-        rhs(ts + 0.5 * dt, xt, tau_m, p, k2, hint, sc)
+        rhs(ts + 0.5 * dt, xt, tau_m, p, k2, hint, sc, NEAR)
         for i in range(ns):
             xt[i] = x[i] + 0.5 * dt * k2[i]
-        rhs(ts + 0.5 * dt, xt, tau_m, p, k3, hint, sc)
+        rhs(ts + 0.5 * dt, xt, tau_m, p, k3, hint, sc, NEAR)
         for i in range(ns):
             xt[i] = x[i] + dt * k3[i]
-        rhs(ts + dt, xt, tau_m, p, k4, hint, sc)
+        rhs(ts + dt, xt, tau_m, p, k4, hint, sc, NEAR)
         for i in range(ns):
             x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
@@ -467,7 +571,7 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
     """
     n = int(p[P_N])
     k1 = ws[0]
-    rhs(t, x, tau_m, p, k1, hint, ws[5])
+    rhs(t, x, tau_m, p, k1, hint, ws[5], FRESH)
     m = n_sub
     if 0 < n_coarse < n_sub:
         smooth = True
@@ -537,7 +641,7 @@ def step_ws(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, h: float,
         x[i] = x0[i]
     for i in range(4 * n):
         hint[i] = h0[i]
-    rhs(t, x, tau_m, p, k1, hint, ws[5])
+    rhs(t, x, tau_m, p, k1, hint, ws[5], FRESH)
     _rk4_loop(t, x, tau_m, p, h, need, hint, ws)
     return need
 

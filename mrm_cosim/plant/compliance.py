@@ -125,6 +125,15 @@ def _phi_f_inv(y: float, k_f0: float, c_f: float) -> float:
 
 
 @nb.njit(**HOT)
+def compliance_consts(gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float,
+                      scale: float, c3: float) -> tuple[float, float, float, float, float,
+                                                        float, float, float, float]:
+    """The constants of :func:`phi_inv_k` for one module (see :func:`_consts`): a plant that
+    inverts the same module's compliance many times computes them once (``chain.pack``)."""
+    return _consts(gamma, k_f0, c_f, k_w0, c_w, scale, c3)
+
+
+@nb.njit(**HOT)
 def phi_inv_d(dtheta: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float,
               scale: float = 1.0, c3: float = 0.0, guess: float = 0.0
               ) -> tuple[float, float, float]:
@@ -140,15 +149,25 @@ def phi_inv_d(dtheta: float, gamma: float, k_f0: float, c_f: float, k_w0: float,
     extrapolation from its previous evaluation, which mostly leaves one step. Newton converges
     quadratically: after a step ``s`` the error is about ``phi'' s^2 / (2 phi')``, and the step
     whose predicted error is below 1e-13 relative is the last one (docs/model.md asks 1e-12;
-    ``tests/test_compliance.py`` checks the round trip).
+    ``tests/test_compliance.py`` checks the round trip). :func:`phi_inv_k` with the constants
+    of :func:`compliance_consts`.
     """
+    return phi_inv_k(dtheta, gamma, k_f0, c_f, k_w0, c_w, scale, guess,
+                     _consts(gamma, k_f0, c_f, k_w0, c_w, scale, c3))
+
+
+@nb.njit(**HOT, inline="always")
+def phi_inv_k(dtheta: float, gamma: float, k_f0: float, c_f: float, k_w0: float, c_w: float,
+              scale: float, guess: float, k: tuple) -> tuple[float, float, float]:
+    """:func:`phi_inv_d` with its module's constants ``k`` (:func:`compliance_consts` of the
+    same module) given: the N-joint chain keeps them in its parameter vector, so its
+    right-hand side does not recompute them, seven divisions per joint, at every call."""
     y = abs(dtheta)
-    k = _consts(gamma, k_f0, c_f, k_w0, c_w, scale, c3)
     if y == 0.0:
         _, d1, _ = _phi_d2(0.0, k)
         return 0.0, d1, 0.0
     lo = 0.0
-    hi = 3.0 / c_f + 10.0 * k_f0 * scale * y
+    hi = k[1] + 10.0 * k_f0 * scale * y
     if guess * dtheta > 0.0:
         x = abs(guess)
     else:
