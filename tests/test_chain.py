@@ -394,3 +394,40 @@ def test_a_sample_takes_the_stick_floor_of_the_joints_speed():
     floor = chain.joint_stick_substeps(p, 1, h, max(0.5 - chain.STICK_MARGIN, 0.0))
     assert counts[0] == floor > d2.N_SUB // 2
     assert counts[1] < floor
+
+
+def test_sincos_near_matches_libm_over_its_range():
+    """The series of the RK4 stages' angle addition: within 2 ulp of libm up to NEAR_MAX."""
+    for d in np.linspace(-chain.NEAR_MAX, chain.NEAR_MAX, 2001):
+        s, c = chain.sincos_near(d)
+        assert abs(s - math.sin(d)) <= 2.3e-16 and abs(c - math.cos(d)) <= 2.3e-16, d
+
+
+def test_rhs_near_mode_equals_exact_mode():
+    """rhs in NEAR mode (sines and cosines from the FRESH stage's cache) gives dx/dt of EXACT
+    mode to rounding, at stage states a sub-step away, and falls back to libm beyond
+    NEAR_MAX (a motor angle jumped by 2 rad)."""
+    rng = np.random.default_rng(7)
+    arm = _arm(THREE, phi_ke=0.3)
+    p = chain.pack(arm)
+    n = arm.n
+    ws = chain.work_space(n)
+    tm = np.array([0.05, -0.02, 0.01])
+    for _ in range(20):
+        x = chain.initial_state(n, rng.uniform(-1, 1, n), rng.uniform(-2, 2, n),
+                                gamma=chain.gammas(arm))
+        x[n:2 * n] += rng.uniform(-1e-3, 1e-3, n)
+        x[3 * n:4 * n] = rng.uniform(-300, 300, n)
+        hint = np.zeros(4 * n)
+        chain.rhs(0.0, x, tm, p, ws[0], hint, ws[5], chain.FRESH)
+        for step in (1e-4, 3e-4, 2.0):
+            xt = x.copy()
+            xt[:n] += step * rng.uniform(-1, 1, n)
+            xt[n:2 * n] += step * rng.uniform(-300, 300, n) * (1.0 if step < 1 else 1e-2)
+            near, exact = np.empty(5 * n), np.empty(5 * n)
+            chain.rhs(0.0, xt, tm, p, near, hint.copy(), ws[5], chain.NEAR)
+            chain.rhs(0.0, xt, tm, p, exact, hint.copy(), ws[4].copy(), chain.EXACT)
+            for b in range(4):  # per block of the state, against the block's size
+                blk = slice(b * n, (b + 1) * n)
+                err = np.abs(near[blk] - exact[blk]).max()
+                assert err <= 1e-12 * np.abs(exact[blk]).max(), (b, step, err)
