@@ -366,7 +366,7 @@ _BUFFER_CASES = {
                                 {"q_d": 0.01}, {"theta_meas": 0.3, "lam": 40.0, "tau_hat": 0.2},
                                 {"q_meas": 0.004, "q_d_dot": 0.1, "q_d_ddot": -1.0}, "q_d_dot"),
 }
-_NATIVE = {"RarkfEstimator": 1, "DecentralizedController": 1, "MRMPlant": 0}
+_NATIVE = {"RarkfEstimator": 1, "DecentralizedController": 1, "MRMPlant": 1}
 
 
 @pytest.mark.parametrize("ident", sorted(_BUFFER_CASES))

@@ -284,14 +284,19 @@ class ArmStepper:
         if rc == OK:
             return None
         if rc == NEED_NOISE:
-            k_at, rows_at = self._lay["k"], self._lay["rows"]
-            m = round(h / self._hs)
-            while self.a[k_at] + m > self.a[rows_at]:
-                self.a[k_at] -= self.a[rows_at]
-                self._noise[:] = self.rng.standard_normal((NOISE_BLOCK, self.n))
-                self.a[rows_at] = NOISE_BLOCK
+            self.draw_noise(h)
             return self.step(t, h)
         return step_problem(rc, t, h, self._hs, tuple(self.cmd.tolist()))
+
+    def draw_noise(self, h: float) -> None:
+        """Draw the noise blocks a step of ``h`` needs (``step_io`` returned NEED_NOISE; also
+        the FMU's native step, ``mrm_cosim.plant.native``)."""
+        k_at, rows_at = self._lay["k"], self._lay["rows"]
+        m = round(h / self._hs)
+        while self.a[k_at] + m > self.a[rows_at]:
+            self.a[k_at] -= self.a[rows_at]
+            self._noise[:] = self.rng.standard_normal((NOISE_BLOCK, self.n))
+            self.a[rows_at] = NOISE_BLOCK
 
     def warm_up(self) -> None:
         """Compile the step kernel now (or load it from numba's cache) on a copy of the state."""

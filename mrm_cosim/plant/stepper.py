@@ -226,12 +226,17 @@ class PlantStepper:
         if rc == OK:
             return None
         if rc == NEED_NOISE:
-            n = round(h / self._hs)
-            while self.w[W_K] + n > len(self._noise):
-                self.w[W_K] -= len(self._noise)
-                self._noise = self.sensors.rng.standard_normal((_NOISE_BLOCK, 2))
+            self.draw_noise(h)
             return self.advance(tau_cmd_1, tau_cmd_2, t, h)
         return step_problem(rc, t, h, self._hs, (tau_cmd_1, tau_cmd_2))
+
+    def draw_noise(self, h: float) -> None:
+        """Draw the noise blocks a step of ``h`` needs (``step_io`` returned NEED_NOISE; also
+        the FMU's native step, ``mrm_cosim.plant.native``)."""
+        n = round(h / self._hs)
+        while self.w[W_K] + n > len(self._noise):
+            self.w[W_K] -= len(self._noise)
+            self._noise = self.sensors.rng.standard_normal((_NOISE_BLOCK, 2))
 
     def warm_up(self) -> None:
         """Compile the step kernel now (or load it from numba's cache), with one step on a copy
