@@ -33,7 +33,8 @@ def run_isolated(script: str, *args: str) -> dict:
 # fmi2LastSuccessfulTime), ["buffered"] (the instances whose slave serves the shim's value
 # buffer: the slave runs in this interpreter), ["native"] (those that handed the shim their
 # core's native step), ["setup_at", t0] (fmi2SetupExperiment with startTime t0, a float or
-# "nan"/"inf").
+# "nan"/"inf"), ["out_views"] (MRMPlant: its outputs as the slave reads them equal the shim's
+# buffer).
 SEQUENCE_SCRIPT = """
 import gc, json, sys
 import fmpy
@@ -102,6 +103,13 @@ def run(c):
         gc.collect()
         return [sum(getattr(o, "_mrm_native", None) is not None for o in gc.get_objects()
                     if type(o).__name__ == md.coSimulation.modelIdentifier)]
+    if op == "out_views":
+        gc.collect()
+        # the plant's outputs as Python reads them (read_real) equal the shim's buffer
+        return all(list(o._out) == [o._mrm_buf.array[i] for i in o._buf_out]
+                   for o in gc.get_objects()
+                   if type(o).__name__ == "MRMPlant" and getattr(o, "_mrm_buf", None) is not None
+                   and getattr(o, "_core", None) is not None)
     raise ValueError(op)
 for c in calls:
     print("call", c, file=sys.stderr, flush=True)

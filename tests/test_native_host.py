@@ -366,11 +366,33 @@ _BUFFER_CASES = {
                                 {"q_d": 0.01}, {"theta_meas": 0.3, "lam": 40.0, "tau_hat": 0.2},
                                 {"q_meas": 0.004, "q_d_dot": 0.1, "q_d_ddot": -1.0}, "q_d_dot"),
 }
-_NATIVE = {"RarkfEstimator": 1, "DecentralizedController": 1, "MRMPlant": 1}
+# the plant built from arm files (mrm-cosim build --arm): the reference arm and six joints
+_BUFFER_CASES["MRMPlant-reference_2dof"] = _BUFFER_CASES["MRMPlant"]
+_BUFFER_CASES["MRMPlant-example_6joint"] = (
+    ["tau_cmd_1", "tau_cmd_6", "q_1", "q_dot_6", "theta_meas_3", "current_5", "tau_f_6"],
+    {"tau_cmd_6": 0.01}, {"q0_2": 0.3, "tau_cmd_1": 0.1, "theta0_2": 30.0},
+    {"tau_cmd_1": 0.2, "tau_cmd_4": -0.02}, "tau_cmd_5")
+_NATIVE = {"RarkfEstimator": 1, "DecentralizedController": 1, "MRMPlant": 1,
+           "MRMPlant-reference_2dof": 1, "MRMPlant-example_6joint": 1}
+ARMS = REPO / "mrm_cosim" / "data" / "arms"
+
+
+@pytest.fixture(scope="module")
+def arm_fmus(tmp_path_factory) -> dict[str, Path]:
+    """MRMPlant built from the reference arm file and from the 6-joint example."""
+    from mrm_cosim.fmi.build import build_plant_for_arm
+
+    out = tmp_path_factory.mktemp("arm_fmus")
+    return {f"MRMPlant-{a}": build_plant_for_arm(ARMS / f"{a}.toml", out / a)
+            for a in ("reference_2dof", "example_6joint")}
+
+
+def _fmu_of(case: str, fmu_dir: Path, arm_fmus: dict[str, Path]) -> str:
+    return str(arm_fmus[case] if case in arm_fmus else fmu_dir / f"{case}.fmu")
 
 
 @pytest.mark.parametrize("ident", sorted(_BUFFER_CASES))
-def test_value_buffer_changes_nothing_a_host_sees(ident, fmu_dir, monkeypatch):
+def test_value_buffer_changes_nothing_a_host_sees(ident, fmu_dir, arm_fmus, monkeypatch):
     from fmu_helpers import run_sequence
 
     names, first, mixed, later, nan_input = _BUFFER_CASES[ident]
@@ -386,7 +408,10 @@ def test_value_buffer_changes_nothing_a_host_sees(ident, fmu_dir, monkeypatch):
              ["step", 1e-3, 2e-3], ["get", names], ["step", 3e-3, 1e-3], ["step", 4e-3, 1e-3],
              ["get", names], ["last_time"], ["set", {nan_input: float("inf")}],
              ["step", 5e-3, 1e-3], ["get", names], ["terminate"], ["free"]]
-    fmu = str(fmu_dir / f"{ident}.fmu")
+    if ident.startswith("MRMPlant"):  # the plant's two views of its outputs agree (below)
+        calls[32:32] = [["out_views"]]
+        calls[-2:-2] = [["out_views"]]
+    fmu = _fmu_of(ident, fmu_dir, arm_fmus)
     runs = {}
     for key, buffer, native in (("native", "1", "1"), ("python", "1", "0"),
                                 ("forwarded", "0", "1")):
@@ -400,6 +425,11 @@ def test_value_buffer_changes_nothing_a_host_sees(ident, fmu_dir, monkeypatch):
     n = _NATIVE[ident]
     assert seen == {"native": [[1], [1], [n]], "python": [[1], [1], [0]],
                     "forwarded": [[0], [0], [0]]}, seen
+    if ident.startswith("MRMPlant"):  # after native steps, a failed one and Python's steps
+        for k, got in runs.items():
+            views = [c["value"] for c in got["calls"] if c["call"] == "out_views"]
+            assert views == [True, True], (k, views)
+            got["calls"] = [c for c in got["calls"] if c["call"] != "out_views"]
     served = runs["native"]
     for key in ("python", "forwarded"):
         assert ([c for c in served["calls"] if c["call"] not in ("buffered", "native")]
@@ -423,3 +453,97 @@ def test_value_buffer_changes_nothing_a_host_sees(ident, fmu_dir, monkeypatch):
     assert {k: many[k] for k in one if k in many} == {k: v for k, v in one.items() if k in many}
     assert {k: many[k] for k in mixed if k not in later} == {
         k: v for k, v in mixed.items() if k not in later}
+
+
+# A step that fails inside the plant's samples (the state runs away): the plant's native step
+# puts the state back and declines, the Python step runs it again and fails as it did without
+# the native step; the host sees the same statuses, values and log lines in the three ways.
+_DIVERGING = {"b_delta_1": -0.064, "theta_dot0_1": 100.0, "n_sub": 1}
+
+
+@pytest.mark.parametrize("ident", ["MRMPlant", "MRMPlant-reference_2dof"])
+def test_a_failing_plant_step_is_the_same_with_and_without_the_native_step(ident, fmu_dir,
+                                                                          arm_fmus, monkeypatch):
+    from fmu_helpers import run_sequence
+
+    names = ["q_1", "q_dot_1", "theta_1", "tau_f_1", "current_1", "q_2"]
+    steps = [["step", k * 1e-3, 1e-3] for k in range(260)]
+    calls = ([["instantiate"], ["set", _DIVERGING], ["setup"], ["enter"], ["exit"], ["native"]]
+             + steps + [["get", names], ["last_time"], ["terminated"], ["out_views"],
+                        ["step", 0.26, 1e-3], ["reset"], ["setup"], ["enter"], ["exit"],
+                        ["step", 0.0, 1e-3], ["get", names], ["terminate"], ["free"]])
+    runs = {}
+    for key, buffer, native in (("native", "1", "1"), ("python", "1", "0"),
+                                ("forwarded", "0", "1")):
+        monkeypatch.setenv("MRM_COSIM_SHIM_BUFFER", buffer)
+        monkeypatch.setenv("MRM_COSIM_NATIVE_STEP", native)
+        runs[key] = run_sequence(_fmu_of(ident, fmu_dir, arm_fmus), calls)
+        assert runs[key]["returncode"] == 0 and len(runs[key]["calls"]) == len(calls), runs[key]
+    assert [runs[k]["calls"][5]["value"] for k in runs] == [[1], [0], [0]]
+    served = runs["native"]
+    status = [c["status"] for c in served["calls"][6:6 + len(steps)]]
+    failed = status.index(3)  # fmi2Error
+    assert 100 < failed < len(steps) and set(status[:failed]) == {0}, status
+    assert set(status[failed:]) == {3}
+    first = f"plant state diverged in the step from t = {failed * 1e-3:.6g} s (h = 0.001 s)"
+    assert served["logs"][0] == [3, first], served["logs"][:2]
+    assert all(m.endswith(f"in the error state since: {first}") for _, m in served["logs"][1:])
+    assert served["calls"][7 + len(steps)]["value"] == pytest.approx(failed * 1e-3, abs=1e-12)
+    assert served["calls"][9 + len(steps)]["value"] is True  # out_views
+    for key in ("python", "forwarded"):
+        assert [c for c in runs[key]["calls"] if c["call"] != "native"] == [
+            c for c in served["calls"] if c["call"] != "native"], key
+        assert runs[key]["logs"] == served["logs"], key
+
+
+# Two plant instances of one FMU stepped in turn (different start values and commands): the
+# native steps share the machine code, never the state; the same to the last bit as with every
+# step in Python and without the buffer.
+INTERLEAVED = """
+import json, sys
+import fmpy
+from fmpy.fmi2 import FMU2Slave
+path, n = sys.argv[1], int(sys.argv[2])
+md = fmpy.read_model_description(path)
+vr = {v.name: v.valueReference for v in md.modelVariables}
+fmus = []
+for k in range(2):
+    s = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(path),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=f"p{k}")
+    s.instantiate()
+    s.setReal([vr["q0_1"]], [0.2 * (k + 1)])
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    fmus.append(s)
+ins = [vr[f"tau_cmd_{i}"] for i in range(1, n + 1)]
+outs = [v.valueReference for v in md.modelVariables if v.causality == "output"]
+rows = []
+for step in range(300):
+    for k, s in enumerate(fmus):
+        y = s.getReal(outs)
+        s.setReal(ins, [0.01 * (k + 1) - 0.02 * y[j] for j in range(n)])
+        s.doStep(step * 1e-3, 1e-3)
+        rows.append(list(s.getReal(outs)))
+for s in fmus:
+    s.terminate()
+    s.freeInstance()
+print(json.dumps({"rows": rows}))
+"""
+
+
+@pytest.mark.parametrize("ident", ["MRMPlant", "MRMPlant-example_6joint"])
+def test_two_plant_instances_interleaved_are_the_same_with_and_without_the_native_step(
+        ident, fmu_dir, arm_fmus, monkeypatch):
+    from fmu_helpers import run_isolated
+
+    n = 6 if "6joint" in ident else 2
+    runs = {}
+    for key, buffer, native in (("native", "1", "1"), ("python", "1", "0"),
+                                ("forwarded", "0", "1")):
+        monkeypatch.setenv("MRM_COSIM_SHIM_BUFFER", buffer)
+        monkeypatch.setenv("MRM_COSIM_NATIVE_STEP", native)
+        runs[key] = run_isolated(INTERLEAVED, _fmu_of(ident, fmu_dir, arm_fmus), str(n))["rows"]
+    a = runs["native"]
+    assert len(a) == 600 and a[-2] != a[-1] and a[0] != a[-2]  # two different instances, moving
+    assert runs["python"] == a and runs["forwarded"] == a

@@ -18,7 +18,7 @@ nothing changed*, and the slave's Python step then decides, logs and fails exact
   parameters: state, warm start, outputs, clock, noise counter, command; ``layout()``'s
   ``0 .. p``) before it calls the kernel and puts it back when the kernel did not return OK, so
   that a failure inside the samples (divergence) leaves the state as it was at the start of the
-  step. Measured: the copy is some 0.1 us at 6 joints (119 doubles), against 70-80 us of kernel.
+  step. Measured: the copy is 65 ns at 6 joints (119 doubles), against 70-80 us of kernel.
 
 The FMU's Python step runs the same function (:meth:`ArmNative.step`, through ctypes, on a
 context of its own whose "buffer" is the stepper's array), so that every step the FMU makes, by
