@@ -8,11 +8,7 @@ FMU is that N-joint arm over :class:`mrm_cosim.plant.arm_stepper.ArmStepper` (po
 for N joints, parameter defaults the file's; docs/arm_file.md). One ``do_step`` of ``h``
 advances ``round(h / h_s)`` sample periods with ``tau_cmd`` held. Outputs at a communication
 point are the encoders of the state there, the current measured during the last sample, and
-the true signals. Errors: ``mrm_cosim.fmi.slave`` and ``docs/fmu_errors.md``.
-
-Every step runs through the plant's native step (``mrm_cosim.plant.native``): the FMU's shim
-calls it on its value buffer without entering Python, and the Python step calls the same
-function, so that both paths execute the same machine code (docs/native_hosts.md).
+the true signals. Steps: ``mrm_cosim.plant.native``. Errors: ``docs/fmu_errors.md``.
 """
 
 from operator import attrgetter
@@ -21,7 +17,7 @@ import numpy as np
 
 from mrm_cosim.fmi.slave import MrmSlave, declare
 from mrm_cosim.plant.arm_stepper import ArmStepper, arm_in_resources
-from mrm_cosim.plant.native import ArmNative, TwoDofNative
+from mrm_cosim.plant.native import plant_native
 from mrm_cosim.plant.stepper import OUTPUT_NAMES, PlantStepper
 
 
@@ -48,22 +44,18 @@ class MRMPlant(MrmSlave):
         slot = {name: i for i, name in enumerate(names)}
         self._out_index = {vr: slot[v.name] for vr, v in self.vars.items() if v.name in slot}
         buf = self._mrm_buf
-        self._names = names
         # the shim's buffer slots of the outputs, in the order of self._out (write_buffer)
         self._buf_out = None if buf is None else np.array([buf.slot[n] for n in names])
-        self._plant = None  # the core's step through its native step (start)
 
     def start(self):
         values = {n: getattr(self, n) for n in self._params}
         t0 = getattr(self, "_mrm_start_time", 0.0)  # fmi2SetupExperiment's start time
         if self._arm is None:
             self._core = PlantStepper.from_values(values, t0)
-            self._plant = TwoDofNative(self._core)
         else:
             self._core = ArmStepper.from_values(values, self._arm, t0)
-            self._plant = ArmNative(self._core)
-        # making the native step compiled it (or loaded it from numba's cache): no warm-up
         self._out = self._core.out
+        self._plant = plant_native(self._core)  # compiles, or loads, the kernel
         self.limit_step(self._core._hs)  # noqa: SLF001 - its sample period
 
     def read_real(self, vrs):
@@ -87,7 +79,4 @@ class MRMPlant(MrmSlave):
         return self._plant.step(current_time, step_size)
 
     def native_step(self, buf):
-        # the shim then steps the plant on its buffer and enters Python only when it declines
-        n = 2 if self._arm is None else self._arm.n
-        return self._plant.native_step([buf.slot[f"tau_cmd_{i}"] for i in range(1, n + 1)],
-                                       [buf.slot[name] for name in self._names])
+        return self._plant.native_step(buf.slot)

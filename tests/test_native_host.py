@@ -60,9 +60,12 @@ def test_the_fmu_binary_is_the_shim(fmu_dir):
                 f"binaries/linux64/{ident}_pythonfmu.so"} <= names, ident
 
 
-@pytest.mark.parametrize("ident", list(FMU_SCRIPTS.values()))
-def test_native_host_loads_steps_and_exits_cleanly(ident, host, fmu_dir, tmp_path):
-    fmu = str(fmu_dir / f"{ident}.fmu")
+@pytest.mark.parametrize("ident", list(FMU_SCRIPTS.values()) + ["MRMPlant-example_6joint"])
+def test_native_host_loads_steps_and_exits_cleanly(ident, host, fmu_dir, tmp_path, request):
+    # the plant built from an arm file too (its steps are native steps in the shim)
+    arm_fmus = request.getfixturevalue("arm_fmus") if "-" in ident else {}
+    fmu = _fmu_of(ident, fmu_dir, arm_fmus)
+    ident = ident.split("-")[0]
     md = fmpy.read_model_description(fmu)
     outputs = [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
     assert outputs, ident

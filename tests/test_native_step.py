@@ -180,7 +180,8 @@ def test_plant_native_step_is_the_steppers_step_and_declines_changing_nothing(ki
     size = n + len(outs) + 3
     perm = rng.permutation(size)  # buffer slots: the inputs, the outputs, three unused
     ins_slot, outs_slot = [int(i) for i in perm[:n]], [int(i) for i in perm[n:n + len(outs)]]
-    native = nat.native_step(ins_slot, outs_slot)
+    native = nat.native_step(dict(zip([f"tau_cmd_{i}" for i in range(1, n + 1)] + outs,
+                                      ins_slot + outs_slot, strict=True)))
     io = np.zeros(size)
     before = _state(st)
     io[ins_slot] = 0.01
@@ -208,7 +209,8 @@ def test_plant_native_step_is_the_steppers_step_and_declines_changing_nothing(ki
         t += h
     assert worst <= REL, worst
     assert refills == 1 and abs(ref.out[0]) > 1e-3  # a new block was drawn; it moved
-    for bad_cmd, bad_h in (([np.nan] + [0.0] * (n - 1), 1e-3), ([0.0] * n, 1.5e-3)):
+    for bad_cmd, bad_h in (([np.nan] + [0.0] * (n - 1), 1e-3), ([0.0] * n, 1.5e-3),
+                           ([0.0] * n, float("nan")), ([0.0] * n, -1e-3)):
         before, io_before = _state(st), io.copy()
         io[ins_slot] = bad_cmd
         assert _call(native, io, t, bad_h) == DECLINED
@@ -222,8 +224,9 @@ def test_plant_native_step_is_the_steppers_step_and_declines_changing_nothing(ki
 def test_plant_native_step_declines_a_diverging_step_with_the_state_as_it_was(kind):
     """A step in which the state runs away: the native step puts the state back as it was and
     declines; the Python step then fails with the stepper's message."""
-    ref, st, nat, n, _ = _plants(kind, DIVERGING)
-    native = nat.native_step(list(range(n)), list(range(n, n + len(st.out))))
+    ref, st, nat, n, outs = _plants(kind, DIVERGING)
+    names = [f"tau_cmd_{i}" for i in range(1, n + 1)] + outs
+    native = nat.native_step({x: i for i, x in enumerate(names)})
     io = np.zeros(n + len(st.out))
     t = 0.0
     assert _py_step(st, nat, [0.0] * n, t, 1e-3) is None  # validates 1 ms

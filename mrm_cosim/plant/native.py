@@ -55,6 +55,9 @@ from mrm_cosim.plant.stepper import step_io as two_step_io
 #: ``step_io``'s code when the kernel raised (caught in the native step: a ``cfunc`` that
 #: raises would print the exception and return 0, "stepped")
 RAISED = -1
+#: the code of a step declined before the kernel ran (its size is not the validated one; for
+#: the Python step's own context only a NaN size, which equals nothing)
+NOT_RUN = -2
 
 # The N-joint native step's parameter array ``p``: the last step's ``step_io`` code, the joints,
 # layout() offsets of the command and the outputs, the number of outputs, the length of the
@@ -72,6 +75,7 @@ def _native_arm():
         """``ArmStepper.step`` on the buffer ``io``: ``cp`` holds the step the Python step
         completed last and the slots of tau_cmd_1..N then of the outputs (``output_names``
         order), ``sp`` is the stepper's array, ``pp`` the layout above."""
+        pp[A_RC] = NOT_RUN
         if h != cp[CTX_H]:
             return DECLINED
         n = int(pp[A_N])
@@ -114,6 +118,7 @@ def _native_two():
         """``PlantStepper.advance`` on the buffer ``io``: ``cp`` holds the step the Python step
         completed last and the slots of tau_cmd_1, tau_cmd_2, then of the outputs
         (``OUTPUT_NAMES`` order), ``sp`` is the stepper's work array, ``pp`` the layout above."""
+        pp[B_RC] = NOT_RUN
         if h != cp[CTX_H]:
             return DECLINED
         n_p = int(pp[B_N_P])
@@ -178,7 +183,8 @@ class _PlantNative:
         """One step of ``h`` through the native step, the command in place: an error message
         or None."""
         if h != self._h:
-            self._own.validated(h, round(h / self._hs))
+            # any size: the kernel checks it (and derives its samples: the count is not read)
+            self._own.validated(h, 0)
             self._h = h
         if self._run() == STEPPED:
             if self._native is not None and h != self._native_h:
@@ -190,18 +196,20 @@ class _PlantNative:
         if rc == NEED_NOISE:
             self._refill(h)
             return self._run_step(t, h)
-        if rc == RAISED:
-            # the state is as it was: the stepper's own step raises the kernel's exception,
-            # which the FMU logs as it did before there was a native step
+        if rc in (RAISED, NOT_RUN):
+            # the state is as it was: the stepper's own step raises the kernel's exception, or
+            # refuses the size (NaN), and the FMU logs that as before there was a native step
             return self._python_step(t, h)
         return step_problem(rc, t, h, self._hs, self._command())
 
-    def native_step(self, inputs: list[int], outputs: list[int]) -> NativeStep:
-        """The native step on the shim's buffer (``inputs``, ``outputs``: the buffer slots of
-        the commands and of the outputs in the stepper's order); it steps the size the Python
-        step completed last (none yet: it declines every step until Python has made one)."""
+    def native_step(self, slot: dict[str, int]) -> NativeStep:
+        """The native step on the shim's buffer (``slot``: port name -> index in the buffer);
+        it steps the size the Python step completed last (none yet: it declines every step
+        until Python has made one)."""
         if self._native is None:
-            self._native = NativeStep.make(self._address, self._pp, self._state, inputs, outputs)
+            self._native = NativeStep.make(self._address, self._pp, self._state,
+                                           [slot[x] for x in self._in_names],
+                                           [slot[x] for x in self._out_names])
         return self._native
 
 
@@ -218,6 +226,8 @@ class ArmNative(_PlantNative):
             raise ValueError("the stepper's layout puts the command or the outputs after its "
                              "parameters: the native step would not restore them")
         self._stepper = stepper
+        self._in_names = [f"tau_cmd_{i}" for i in range(1, n + 1)]
+        self._out_names = stepper.output_names(n)
         self._state = stepper.a
         self._pp = np.zeros(A_SAVED + keep)
         self._pp[[A_N, A_CMD, A_OUT, A_N_OUT, A_KEEP, A_SIZE]] = (
@@ -250,6 +260,8 @@ class TwoDofNative(_PlantNative):
 
     def __init__(self, stepper: _two.PlantStepper) -> None:
         self._stepper = stepper
+        self._in_names = ["tau_cmd_1", "tau_cmd_2"]
+        self._out_names = list(_two.OUTPUT_NAMES)
         self._state = stepper.w
         n_p = stepper.p.size
         self._base = B_SAVED + W_SIZE
@@ -286,3 +298,8 @@ class TwoDofNative(_PlantNative):
 
     def _python_step(self, t: float, h: float) -> str | None:
         return self._stepper.advance(self._iov[0], self._iov[1], t, h)
+
+
+def plant_native(stepper: _arm.ArmStepper | _two.PlantStepper) -> ArmNative | TwoDofNative:
+    """The FMU's step of ``stepper`` through the native step (either plant)."""
+    return TwoDofNative(stepper) if isinstance(stepper, _two.PlantStepper) else ArmNative(stepper)
