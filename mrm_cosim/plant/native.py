@@ -34,6 +34,7 @@ No FMI import here.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from functools import cache
 from typing import Any
 
@@ -145,7 +146,7 @@ def _native_two():
     return native_two
 
 
-class _PlantNative:
+class _PlantNative(ABC):
     """What the N-joint and the 2-DOF plant share: the Python step through the native step on
     a context of its own, and the native step handed to the shim. A subclass sets the arrays
     and calls :meth:`_setup`, and says how to draw noise and what the command is."""
@@ -167,17 +168,17 @@ class _PlantNative:
         self._native_h: float | None = None  # the size it may step
         self._hs = float(self._stepper._hs)  # noqa: SLF001 - the sample period
 
+    @abstractmethod
     def _refill(self, h: float) -> None:
         """Draw the noise a step of ``h`` needs (``step_io`` returned NEED_NOISE)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def _command(self) -> tuple[float, ...]:
         """The command of the step, for the message of a non-finite one."""
-        raise NotImplementedError
 
+    @abstractmethod
     def _python_step(self, t: float, h: float) -> str | None:
         """The stepper's own step (it raises what the kernel raised)."""
-        raise NotImplementedError
 
     def _run_step(self, t: float, h: float) -> str | None:
         """One step of ``h`` through the native step, the command in place: an error message
