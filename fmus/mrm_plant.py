@@ -8,7 +8,7 @@ FMU is that N-joint arm over :class:`mrm_cosim.plant.arm_stepper.ArmStepper` (po
 for N joints, parameter defaults the file's; docs/arm_file.md). One ``do_step`` of ``h``
 advances ``round(h / h_s)`` sample periods with ``tau_cmd`` held. Outputs at a communication
 point are the encoders of the state there, the current measured during the last sample, and
-the true signals. Errors: ``mrm_cosim.fmi.slave`` and ``docs/fmu_errors.md``.
+the true signals. Steps: ``mrm_cosim.plant.native``. Errors: ``docs/fmu_errors.md``.
 """
 
 from operator import attrgetter
@@ -17,6 +17,7 @@ import numpy as np
 
 from mrm_cosim.fmi.slave import MrmSlave, declare
 from mrm_cosim.plant.arm_stepper import ArmStepper, arm_in_resources
+from mrm_cosim.plant.native import plant_native
 from mrm_cosim.plant.stepper import OUTPUT_NAMES, PlantStepper
 
 
@@ -54,7 +55,7 @@ class MRMPlant(MrmSlave):
         else:
             self._core = ArmStepper.from_values(values, self._arm, t0)
         self._out = self._core.out
-        self._core.warm_up()
+        self._plant = plant_native(self._core)  # compiles, or loads, the kernel
         self.limit_step(self._core._hs)  # noqa: SLF001 - its sample period
 
     def read_real(self, vrs):
@@ -71,8 +72,11 @@ class MRMPlant(MrmSlave):
         buf.array[self._buf_out] = self._out
 
     def step(self, current_time, step_size):
-        return self._core.advance(self.tau_cmd_1, self.tau_cmd_2, current_time, step_size)
+        return self._plant.advance(self.tau_cmd_1, self.tau_cmd_2, current_time, step_size)
 
     def _step_arm(self, current_time, step_size):
         self._core.cmd[:] = self._inputs(self)
-        return self._core.step(current_time, step_size)
+        return self._plant.step(current_time, step_size)
+
+    def native_step(self, buf):
+        return self._plant.native_step(buf.slot)
