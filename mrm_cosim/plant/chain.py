@@ -174,10 +174,18 @@ def link_constants(arm: Arm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def kinematic_error(theta: float, p: np.ndarray, o: int) -> tuple[float, float]:
     """``e_ke(theta)`` and its derivative for the joint whose block starts at ``o``
     (docs/model.md section 2.5 plus the ``kinematic_error`` effect)."""
-    a = p[o + C_A_ke]
     arg = 2.0 * theta + p[o + C_phi_ke]
-    e = a * math.sin(arg)
-    de = 2.0 * a * math.cos(arg)
+    return kinematic_error_sc(theta, math.sin(arg), math.cos(arg), p, o)
+
+
+@nb.njit(**HOT)
+def kinematic_error_sc(theta: float, sn: float, cs: float, p: np.ndarray,
+                       o: int) -> tuple[float, float]:
+    """:func:`kinematic_error` given ``sin`` and ``cos`` of its first harmonic's argument
+    ``2 theta + phi_ke`` (the integrator's later stages take them by angle addition)."""
+    a = p[o + C_A_ke]
+    e = a * sn
+    de = 2.0 * a * cs
     a2 = p[o + C_ke_A]
     if a2 != 0.0:
         n = p[o + C_ke_n]
@@ -266,17 +274,9 @@ def _transmission_warm(x: np.ndarray, p: np.ndarray, n: int, j: int, hint: np.nd
         e, de = kinematic_error(th, p, o)
     else:
         # kinematic_error, its module harmonic's sine and cosine from the stage cache
-        a = p[o + C_A_ke]
         sn, cs = sincos_cached(2.0 * th + p[o + C_phi_ke], sc, cache_offset(n) + 3 * (n + j),
                                mode)
-        e = a * sn
-        de = 2.0 * a * cs
-        a2 = p[o + C_ke_A]
-        if a2 != 0.0:
-            kn = p[o + C_ke_n]
-            arg2 = kn * th + p[o + C_ke_phi]
-            e += a2 * math.sin(arg2)
-            de += a2 * kn * math.cos(arg2)
+        e, de = kinematic_error_sc(th, sn, cs, p, o)
     d = th / gamma + e - x[j]
     dz, slope = dead_zone(d, p[o + C_backlash], p[o + C_backlash_eps])
     guess = hint[j]
