@@ -103,6 +103,25 @@ def run(c):
         gc.collect()
         return [sum(getattr(o, "_mrm_native", None) is not None for o in gc.get_objects()
                     if type(o).__name__ == md.coSimulation.modelIdentifier)]
+    if op == "count_py":
+        gc.collect()
+        # count the steps each live slave runs in Python (a native step does not enter it)
+        for o in gc.get_objects():
+            if (type(o).__name__ == md.coSimulation.modelIdentifier
+                    and getattr(o, "_core", None) is not None):
+                o._py_steps, inner = [0], o.step
+
+                def counted(t, h, inner=inner, c=o._py_steps):
+                    c[0] += 1
+                    return inner(t, h)
+
+                o.step = counted
+        return 0
+    if op == "py_steps":
+        gc.collect()
+        return [o._py_steps[0] for o in gc.get_objects()
+                if type(o).__name__ == md.coSimulation.modelIdentifier
+                and hasattr(o, "_py_steps")]
     if op == "out_views":
         gc.collect()
         # the plant's outputs as Python reads them (read_real) equal the shim's buffer

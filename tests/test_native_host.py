@@ -394,6 +394,27 @@ def _fmu_of(case: str, fmu_dir: Path, arm_fmus: dict[str, Path]) -> str:
     return str(arm_fmus[case] if case in arm_fmus else fmu_dir / f"{case}.fmu")
 
 
+@pytest.mark.parametrize("ident", sorted(_NATIVE))
+def test_native_steps_do_not_enter_python(ident, fmu_dir, arm_fmus, monkeypatch):
+    # hostile9b: every other test here checks that the native step is armed and changes
+    # nothing; one that declined every step would pass them all
+    from fmu_helpers import run_sequence
+
+    fmu = _fmu_of(ident, fmu_dir, arm_fmus)
+    calls = [["instantiate"], ["setup"], ["enter"], ["exit"], ["count_py"]]
+    calls += [["step", k * 1e-3, 1e-3] for k in range(20)] + [["py_steps"], ["free"]]
+    counts = {}
+    for key, buffer, native in (("native", "1", "1"), ("python", "1", "0"),
+                                ("forwarded", "0", "1")):
+        monkeypatch.setenv("MRM_COSIM_SHIM_BUFFER", buffer)
+        monkeypatch.setenv("MRM_COSIM_NATIVE_STEP", native)
+        got = run_sequence(fmu, calls)
+        assert got["returncode"] == 0 and all(c["status"] == 0 for c in got["calls"]), got
+        counts[key] = got["calls"][-2]["value"]
+    # the first step runs in Python: it validates the step size the native step then takes
+    assert counts == {"native": [1], "python": [20], "forwarded": [20]}, counts
+
+
 @pytest.mark.parametrize("ident", sorted(_BUFFER_CASES))
 def test_value_buffer_changes_nothing_a_host_sees(ident, fmu_dir, arm_fmus, monkeypatch):
     from fmu_helpers import run_sequence

@@ -227,7 +227,9 @@ def sincos_cached(a: float, sc: np.ndarray, i: int, mode: int) -> tuple[float, f
     cosine and the angle itself, written in mode ``FRESH``, read in mode ``NEAR`` (angle
     addition with :func:`sincos_near` of the difference, which is exact when the two angles
     are within a factor 2 of each other (Sterbenz) and otherwise
-    rounded to at most half an ulp of ``NEAR_MAX``: a few ulp on the result)."""
+    rounded to at most half an ulp of ``NEAR_MAX``: a few ulp of 1 on the result, an absolute
+    error: a result near 0 has a larger relative one, 2.2e-16 absolute at most over 200000
+    random pairs, hostile9b)."""
     if mode == NEAR:
         d = a - sc[i + 2]
         if abs(d) <= NEAR_MAX:
@@ -350,7 +352,7 @@ def rhs(t: float, x: np.ndarray, tau_m: np.ndarray, p: np.ndarray, dx: np.ndarra
     :func:`ws_cols` (the others: the stage cache follows). ``mode``: ``EXACT``, ``FRESH`` (as
     ``EXACT``, and keep the sines and cosines of the link angles and of each module's
     kinematic-error harmonic in the cache) or ``NEAR`` (take them from the cache by angle
-    addition, :func:`sincos_cached`: the same maths, to a few ulp, at a fraction of the cost;
+    addition, :func:`sincos_cached`: the same maths, to a few ulp of 1, at a fraction of the cost;
     the integrator's later RK4 stages). See the module doc."""
     n = int(p[P_N])
     nn = n * n

@@ -22,12 +22,13 @@ nothing changed*, and the slave's Python step then decides, logs and fails exact
 
 The FMU's Python step runs the same function (:meth:`ArmNative.step`, through ctypes, on a
 context of its own whose "buffer" is the stepper's array), so that every step the FMU makes, by
-the shim or by Python, executes the same machine code: the plant's kernels are compiled with
-``fastmath`` contraction and reassociation, and the same kernel compiled into another call
-context (numba's dispatcher) may round differently in the last bit. After a failed step the
-stepper's state is therefore the step's start (the stepper called directly leaves it at the
-last sane sample); the FMU is then in the error state and no host can see the difference (the
-outputs are those of the last good step either way).
+the shim or by Python, executes the same machine code (except a step that fails before or in
+the kernel, a NaN size or an exception, which runs the stepper's own step to report it): the
+plant's kernels are compiled with ``fastmath`` contraction and reassociation, and the same
+kernel compiled into another call context (numba's dispatcher) may round differently in the
+last bit. After a failed step the stepper's state is therefore the step's start (the stepper
+called directly leaves it at the last sane sample); the FMU is then in the error state and no
+host can see the difference (the outputs are those of the last good step either way).
 
 No FMI import here.
 """
